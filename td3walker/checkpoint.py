@@ -1,0 +1,91 @@
+"""Full training state on disk: learner (networks, targets, optimiser moments, RNG key,
+counters), replay buffer, and the loop's own state as JSON metadata.
+
+One safetensors file per checkpoint, written to a temporary name and renamed into place,
+so a crash or a kill during a write leaves the previous checkpoint whole. Nothing is
+pickled: arrays are named by their pytree path, metadata is JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from td3walker import replay as replay_lib
+from td3walker.errors import CheckpointError
+from td3walker.td3 import LearnerState
+
+FORMAT = "td3walker-checkpoint-1"
+CHECKPOINT_NAME = "checkpoint.safetensors"
+
+
+def _named_leaves(tree) -> dict[str, np.ndarray]:
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[str, Any]) -> Path:
+    """Write the checkpoint atomically. The replay buffer is stored only up to its fill."""
+    from safetensors.numpy import save_file
+
+    tensors = {f"learner{name}": value for name, value in _named_leaves(state).items()}
+    size = int(replay.size)
+    for name, value in replay_lib.to_numpy(replay).items():
+        tensors[f"replay.{name}"] = value[:size] if value.ndim else value
+    tensors = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
+    meta = {"format": FORMAT, "replay_capacity": int(replay.reward.shape[0]), "loop": loop}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata={"td3walker": json.dumps(meta)})
+    os.replace(tmp, path)
+    return path
+
+
+def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerState, replay_lib.Replay, dict]:
+    """Read a checkpoint into the structure of ``template`` (a freshly initialised learner of
+    the same config); every array's name and shape must match."""
+    from safetensors import SafetensorError, safe_open
+
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            meta = json.loads((f.metadata() or {})["td3walker"])
+            tensors = {name: f.get_tensor(name) for name in f.keys()}
+    except (SafetensorError, OSError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a td3walker checkpoint (format {meta.get('format')!r})")
+    if meta["replay_capacity"] != capacity:
+        raise CheckpointError(f"{path}: replay capacity {meta['replay_capacity']} differs from the config's {capacity}")
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    restored = []
+    for key_path, leaf in leaves:
+        name = f"learner{jax.tree_util.keystr(key_path)}"
+        if name not in tensors or tensors[name].shape != np.shape(leaf):
+            raise CheckpointError(f"{path}: '{name}' is missing or has the wrong shape for this config")
+        restored.append(jnp.asarray(tensors[name], dtype=leaf.dtype))
+    state = jax.tree_util.tree_unflatten(treedef, restored)
+    empty = replay_lib.to_numpy(replay_lib.empty(capacity, *_replay_dims(template)))
+    arrays = {}
+    for name, blank in empty.items():
+        stored = tensors.get(f"replay.{name}")
+        if stored is None or stored.shape[1:] != blank.shape[1:]:
+            raise CheckpointError(f"{path}: replay '{name}' is missing or has the wrong shape")
+        if blank.ndim:
+            blank[: len(stored)] = stored
+            arrays[name] = blank
+        else:
+            arrays[name] = stored
+    return state, replay_lib.from_numpy(arrays), meta["loop"]
+
+
+def _replay_dims(state: LearnerState) -> tuple[int, int]:
+    obs_dim = state.actor[0]["w"].shape[0]
+    act_dim = state.actor[-1]["w"].shape[1]
+    return obs_dim, act_dim

@@ -1,0 +1,232 @@
+"""Configuration: frozen dataclasses, validation, presets and TOML load/merge.
+
+A config has four sections, each a dataclass: ``env``, ``algorithm``, ``noise`` and
+``training``. Files and ``--set`` overrides name keys as ``section.key``; every key
+is checked for existence, type and range, and a problem raises ``ConfigError`` with
+a message that names the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from td3walker.errors import ConfigError
+
+GYMNASIUM_FALL_REWARD = -100.0
+NOISE_SCHEDULES = ("constant", "linear", "exponential")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    id: str = "BipedalWalker-v3"
+    # Reward a fall earns in training; gymnasium gives -100 (the paper uses -1).
+    fall_reward: float = GYMNASIUM_FALL_REWARD
+    # Only a fall is terminal; reaching the goal or the time limit bootstraps.
+    terminal_on_fall_only: bool = False
+
+
+@dataclass(frozen=True)
+class AlgorithmConfig:
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    batch_size: int = 256
+    target_noise: float = 0.2  # sigma of eq. (1), in units of the action half-range
+    target_noise_clip: float = 0.5  # c of eq. (1), same units
+    policy_delay: int = 2
+    hidden_width: int = 256
+    hidden_depth: int = 2
+    replay_size: int = 1_000_000
+    learning_starts: int = 10_000
+    updates_per_step: float = 1.0
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Gaussian exploration noise, sigma in units of the action half-range."""
+
+    schedule: str = "constant"
+    sigma: float = 0.1
+    sigma_final: float = 0.1
+    decay_steps: int = 100_000  # linear: steps (after learning starts) to reach sigma_final
+    decay_rate: float = 0.999  # exponential: factor applied at the end of every episode
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    total_steps: int = 300_000
+    seed: int = 0
+    eval_every: int = 10_000  # env steps; 0 turns periodic evaluation off
+    eval_episodes: int = 10
+    checkpoint_every: int = 50_000  # env steps; 0 writes checkpoints only at the end
+    chunk_size: int = 64  # env steps collected between two dispatches of the learner
+    preset: str = ""  # name of the preset this config came from, for the record
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    # -- construction -------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], base: TD3Config | None = None, source: str = "config") -> TD3Config:
+        """Merge a nested dict (as read from TOML) over ``base`` (default: the defaults)."""
+        base = base or TD3Config()
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a table of sections")
+        sections = {}
+        for section in fields(cls):
+            sections[section.name] = getattr(base, section.name)
+        for name, table in data.items():
+            if name not in sections:
+                raise ConfigError(
+                    f"{source}: unknown section '{name}' (known: {', '.join(sections)})"
+                )
+            if not isinstance(table, dict):
+                raise ConfigError(f"{source}: '{name}' must be a table of keys")
+            current = sections[name]
+            updates = {}
+            known = {f.name: f for f in fields(current)}
+            for key, value in table.items():
+                if key not in known:
+                    raise ConfigError(
+                        f"{source}: unknown key '{name}.{key}' (known: {', '.join(known)})"
+                    )
+                updates[key] = _coerce(f"{name}.{key}", value, known[key].type, source)
+            sections[name] = replace(current, **updates) if updates else current
+        return cls(**sections)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, base: TD3Config | None = None) -> TD3Config:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file not found: {path}")
+        try:
+            data = tomllib.loads(path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+        return cls.from_dict(data, base, source=str(path))
+
+    @classmethod
+    def preset(cls, name: str) -> TD3Config:
+        names = preset_names()
+        if name not in names:
+            raise ConfigError(f"unknown preset '{name}' (available: {', '.join(names)})")
+        text = resources.files("td3walker.presets").joinpath(f"{name}.toml").read_text()
+        config = cls.from_dict(tomllib.loads(text), source=f"preset '{name}'")
+        return config.override("training.preset", name)
+
+    def override(self, key: str, value: Any) -> TD3Config:
+        """Return a copy with one ``section.key`` set; ``value`` may be a string from the CLI."""
+        section, _, name = key.partition(".")
+        if not name:
+            raise ConfigError(f"--set {key}: expected SECTION.KEY=VALUE, e.g. algorithm.tau=0.01")
+        return TD3Config.from_dict({section: {name: value}}, base=self, source="--set")
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return dataclasses.asdict(self)
+
+    def to_toml(self) -> str:
+        return tomli_w.dumps(self.to_dict())
+
+
+def preset_names() -> list[str]:
+    folder = resources.files("td3walker.presets")
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split ``section.key=value`` and parse the value as a TOML literal when it is one."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {text}: expected SECTION.KEY=VALUE, e.g. algorithm.tau=0.01")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word, such as a schedule or env id
+    return key.strip(), value
+
+
+def _coerce(key: str, value: Any, type_name: Any, source: str) -> Any:
+    type_name = type_name if isinstance(type_name, str) else type_name.__name__
+    if isinstance(value, str) and type_name != "str":
+        # values from --set arrive as text when they were not TOML literals
+        lowered = value.lower()
+        if type_name == "bool" and lowered in ("true", "false"):
+            return lowered == "true"
+        raise ConfigError(f"{source}: '{key}' must be {_article(type_name)}, got '{value}'")
+    if type_name == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{source}: '{key}' must be true or false, got {value!r}")
+        return value
+    if type_name == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"{source}: '{key}' must be an integer, got {value!r}")
+        return value
+    if type_name == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{source}: '{key}' must be a number, got {value!r}")
+        return float(value)
+    if type_name == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{source}: '{key}' must be a string, got {value!r}")
+        return value
+    raise AssertionError(f"unhandled config type {type_name}")
+
+
+def _article(type_name: str) -> str:
+    return {"int": "an integer", "float": "a number", "bool": "true or false"}.get(type_name, type_name)
+
+
+def _check(ok: bool, key: str, rule: str, value: Any) -> None:
+    if not ok:
+        raise ConfigError(f"'{key}' must be {rule}, got {value!r}")
+
+
+def validate(config: TD3Config) -> None:
+    """Check every range; raise ConfigError naming the first key that is out of it."""
+    env, alg, noise, tr = config.env, config.algorithm, config.noise, config.training
+    _check(bool(env.id), "env.id", "a gymnasium env id", env.id)
+    _check(math.isfinite(env.fall_reward), "env.fall_reward", "a finite number", env.fall_reward)
+    _check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
+    _check(0.0 < alg.tau <= 1.0, "algorithm.tau", "in (0, 1]", alg.tau)
+    _check(alg.actor_lr > 0, "algorithm.actor_lr", "positive", alg.actor_lr)
+    _check(alg.critic_lr > 0, "algorithm.critic_lr", "positive", alg.critic_lr)
+    _check(alg.batch_size >= 1, "algorithm.batch_size", ">= 1", alg.batch_size)
+    _check(alg.target_noise >= 0, "algorithm.target_noise", ">= 0", alg.target_noise)
+    _check(alg.target_noise_clip >= 0, "algorithm.target_noise_clip", ">= 0", alg.target_noise_clip)
+    _check(alg.policy_delay >= 1, "algorithm.policy_delay", ">= 1", alg.policy_delay)
+    _check(alg.hidden_width >= 1, "algorithm.hidden_width", ">= 1", alg.hidden_width)
+    _check(alg.hidden_depth >= 1, "algorithm.hidden_depth", ">= 1", alg.hidden_depth)
+    _check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
+    _check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
+    _check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
+    _check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
+    _check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
+    _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
+    _check(noise.decay_steps >= 1, "noise.decay_steps", ">= 1", noise.decay_steps)
+    _check(0.0 < noise.decay_rate <= 1.0, "noise.decay_rate", "in (0, 1]", noise.decay_rate)
+    _check(tr.total_steps >= 1, "training.total_steps", ">= 1", tr.total_steps)
+    _check(tr.seed >= 0, "training.seed", ">= 0", tr.seed)
+    _check(tr.eval_every >= 0, "training.eval_every", ">= 0 (0 turns evaluation off)", tr.eval_every)
+    _check(tr.eval_episodes >= 1, "training.eval_episodes", ">= 1", tr.eval_episodes)
+    _check(tr.checkpoint_every >= 0, "training.checkpoint_every", ">= 0", tr.checkpoint_every)
+    _check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)

@@ -1,0 +1,110 @@
+"""Deterministic evaluation on the unmodified env and its true reward."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+from td3walker.envs import env_sizes, make_env
+from td3walker.errors import PolicyFileError
+
+# Seeds of periodic evaluations during training: far from the training env's seed.
+EVAL_SEED_OFFSET = 1_000_000
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    env_id: str
+    seed: int
+    returns: tuple[float, ...]
+    lengths: tuple[int, ...]
+    fell: tuple[bool, ...]
+    reached_goal: tuple[bool, ...]
+
+    @property
+    def episodes(self) -> int:
+        return len(self.returns)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.returns))
+
+    @property
+    def min(self) -> float:
+        return float(np.min(self.returns))
+
+    @property
+    def max(self) -> float:
+        return float(np.max(self.returns))
+
+    @property
+    def fall_rate(self) -> float:
+        return float(np.mean(self.fell))
+
+    @property
+    def goal_rate(self) -> float:
+        return float(np.mean(self.reached_goal))
+
+    @property
+    def mean_length(self) -> float:
+        return float(np.mean(self.lengths))
+
+    def summary(self) -> dict:
+        return {"env_id": self.env_id, "episodes": self.episodes, "seed": self.seed, "mean": self.mean,
+                "std": self.std, "min": self.min, "max": self.max, "fall_rate": self.fall_rate,
+                "goal_rate": self.goal_rate, "mean_length": self.mean_length}
+
+    def to_dict(self) -> dict:
+        return dict(self.summary(), returns=list(self.returns), lengths=list(self.lengths))
+
+
+def check_policy_fits(policy, env, env_id: str) -> None:
+    obs_dim, act_dim, _, _ = env_sizes(env)
+    if (policy.obs_dim, policy.act_dim) != (obs_dim, act_dim):
+        raise PolicyFileError(f"policy takes {policy.obs_dim} observations and gives {policy.act_dim} actions, "
+                              f"but '{env_id}' has {obs_dim} and {act_dim}")
+
+
+def run_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, episodes: int, seed: int,
+                 on_frame: Callable[[int, object], None] | None = None, policy=None) -> EvalResult:
+    """Play ``episodes`` episodes, episode i reset with seed ``seed + i``; sum the true reward."""
+    env = make_env(env_id, render_mode="rgb_array" if on_frame else None)
+    try:
+        if policy is not None:
+            check_policy_fits(policy, env, env_id)
+        returns, lengths, fell, goal = [], [], [], []
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            total, length, done, info = 0.0, 0, False, {}
+            while not done:
+                if on_frame is not None and i == 0:
+                    on_frame(length, env)
+                obs, _, terminated, truncated, info = env.step(act(obs))
+                total += info["true_reward"]
+                length += 1
+                done = terminated or truncated
+            if on_frame is not None and i == 0:
+                on_frame(length, env)
+            returns.append(total)
+            lengths.append(length)
+            fell.append(info["fell"])
+            goal.append(info["reached_goal"])
+        return EvalResult(env_id, seed, tuple(returns), tuple(lengths), tuple(fell), tuple(goal))
+    finally:
+        env.close()
+
+
+def evaluate_policy(policy, env_id: str | None = None, episodes: int = 10, seed: int = 0) -> EvalResult:
+    """Evaluate a ``Policy`` (deterministic actions) on ``env_id`` (default: the policy's own env)."""
+    env_id = env_id or policy.env_id
+    if not env_id:
+        raise PolicyFileError("the policy file names no env: pass env_id")
+    if episodes < 1:
+        raise ValueError("episodes must be >= 1")
+    return run_episodes(policy, env_id, episodes, seed, policy=policy)

@@ -1,0 +1,83 @@
+"""Training metrics: one CSV row per episode, one per evaluation, and TensorBoard events.
+
+Every row is flushed as it is written, so a crash loses nothing that was logged.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+EPISODE_FIELDS = ("episode", "env_steps", "return", "training_return", "length", "fell", "reached_goal",
+                  "sigma", "wall_seconds")
+EVAL_FIELDS = ("env_steps", "episodes", "mean", "std", "min", "max", "fall_rate", "goal_rate",
+               "mean_length", "wall_seconds")
+
+
+class CsvLog:
+    """Append-only CSV with a fixed header (written once, kept when reopened)."""
+
+    def __init__(self, path: Path, fields: tuple[str, ...]):
+        self.fields = fields
+        new = not path.exists() or path.stat().st_size == 0
+        self._file = path.open("a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=fields)
+        if new:
+            self._writer.writeheader()
+            self._file.flush()
+
+    def write(self, row: dict[str, Any]) -> None:
+        self._writer.writerow({k: _fmt(row[k]) for k in self.fields})
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return value
+
+
+def read_csv(path: Path) -> list[dict[str, float]]:
+    with Path(path).open(newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+class RunLogger:
+    """The run directory's ``episodes.csv``, ``evaluations.csv`` and ``tb/`` events."""
+
+    def __init__(self, run_dir: Path, tensorboard: bool = True):
+        self.episodes = CsvLog(run_dir / "episodes.csv", EPISODE_FIELDS)
+        self.evaluations = CsvLog(run_dir / "evaluations.csv", EVAL_FIELDS)
+        self._tb = None
+        if tensorboard:
+            from tensorboardX import SummaryWriter
+
+            self._tb = SummaryWriter(str(run_dir / "tb"), flush_secs=10)
+
+    def episode(self, row: dict[str, Any]) -> None:
+        self.episodes.write(row)
+        self.scalars(row["env_steps"], {"episode/return": row["return"], "episode/length": row["length"],
+                                        "episode/training_return": row["training_return"],
+                                        "train/sigma": row["sigma"]})
+
+    def evaluation(self, row: dict[str, Any]) -> None:
+        self.evaluations.write(row)
+        self.scalars(row["env_steps"], {"eval/mean": row["mean"], "eval/std": row["std"],
+                                        "eval/fall_rate": row["fall_rate"]})
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        if self._tb is not None:
+            for name, value in values.items():
+                self._tb.add_scalar(name, float(value), int(step))
+
+    def close(self) -> None:
+        self.episodes.close()
+        self.evaluations.close()
+        if self._tb is not None:
+            self._tb.close()

@@ -1,0 +1,68 @@
+"""Actor and twin critic as plain MLPs over parameter pytrees.
+
+Parameters are a list of ``{"w": (in, out), "b": (out,)}`` layers, so the same arrays
+run in JAX for learning and in numpy for acting (see ``policy.py``). The two critics
+share one parameter pytree whose leaves carry a leading axis of size 2 and are
+evaluated with ``jax.vmap``: one batched matmul per layer instead of two.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+Params = list[dict[str, jax.Array]]
+
+
+def init_mlp(key: jax.Array, sizes: list[int]) -> Params:
+    """PyTorch's default Linear init (uniform in +-1/sqrt(fan_in)), as in the reference TD3."""
+    layers = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        key, wkey, bkey = jax.random.split(key, 3)
+        bound = 1.0 / jnp.sqrt(fan_in)
+        layers.append({
+            "w": jax.random.uniform(wkey, (fan_in, fan_out), jnp.float32, -bound, bound),
+            "b": jax.random.uniform(bkey, (fan_out,), jnp.float32, -bound, bound),
+        })
+    return layers
+
+
+def mlp(params: Params, x: jax.Array) -> jax.Array:
+    for layer in params[:-1]:
+        x = jax.nn.relu(x @ layer["w"] + layer["b"])
+    return x @ params[-1]["w"] + params[-1]["b"]
+
+
+def actor_sizes(obs_dim: int, act_dim: int, width: int, depth: int) -> list[int]:
+    return [obs_dim] + [width] * depth + [act_dim]
+
+
+def critic_sizes(obs_dim: int, act_dim: int, width: int, depth: int) -> list[int]:
+    return [obs_dim + act_dim] + [width] * depth + [1]
+
+
+def init_actor(key, obs_dim, act_dim, width, depth) -> Params:
+    return init_mlp(key, actor_sizes(obs_dim, act_dim, width, depth))
+
+
+def init_twin_critic(key, obs_dim, act_dim, width, depth) -> Params:
+    keys = jax.random.split(key, 2)
+    sizes = critic_sizes(obs_dim, act_dim, width, depth)
+    return jax.vmap(lambda k: init_mlp(k, sizes))(keys)
+
+
+def actor_apply(params: Params, obs: jax.Array, scale: jax.Array, offset: jax.Array) -> jax.Array:
+    """mu(s): tanh output mapped onto [a_low, a_high]."""
+    return jnp.tanh(mlp(params, obs)) * scale + offset
+
+
+def twin_critic_apply(params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """(Q1(s, a), Q2(s, a)) with shape (2, batch)."""
+    x = jnp.concatenate([obs, action], axis=-1)
+    return jax.vmap(lambda p: mlp(p, x)[..., 0])(params)
+
+
+def single_critic_apply(params: Params, index: int, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """Q_index(s, a) alone, with shape (batch,)."""
+    one = jax.tree.map(lambda leaf: leaf[index], params)
+    return mlp(one, jnp.concatenate([obs, action], axis=-1))[..., 0]

@@ -1,0 +1,124 @@
+"""Policy: the deterministic actor in numpy, and its file format.
+
+A policy file is safetensors: the actor's layers as ``actor.{i}.w`` / ``actor.{i}.b``
+plus one JSON metadata entry (env id, sizes, action bounds, preset, steps trained, eval
+score). Loading never unpickles anything; acting needs numpy only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from td3walker.errors import PolicyFileError
+
+FORMAT = "td3walker-policy-1"
+METADATA_KEY = "td3walker"
+
+
+@dataclass
+class Policy:
+    """``Policy(obs)`` maps one observation (obs_dim,) or a batch (n, obs_dim) to float32
+    actions within the bounds: tanh(MLP(obs)) scaled onto [action_low, action_high]."""
+
+    layers: list[dict[str, np.ndarray]]
+    action_low: np.ndarray
+    action_high: np.ndarray
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.layers = [{"w": np.asarray(l["w"], np.float32), "b": np.asarray(l["b"], np.float32)} for l in self.layers]
+        self.action_low = np.asarray(self.action_low, np.float32)
+        self.action_high = np.asarray(self.action_high, np.float32)
+        self._scale = (self.action_high - self.action_low) / 2
+        self._offset = (self.action_high + self.action_low) / 2
+
+    @property
+    def obs_dim(self) -> int:
+        return self.layers[0]["w"].shape[0]
+
+    @property
+    def act_dim(self) -> int:
+        return self.layers[-1]["w"].shape[1]
+
+    @property
+    def env_id(self) -> str | None:
+        return self.metadata.get("env_id")
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, np.float32)
+        if x.shape[-1:] != (self.obs_dim,) or x.ndim not in (1, 2):
+            raise ValueError(f"expected an observation of shape ({self.obs_dim},) or (n, {self.obs_dim}), got {x.shape}")
+        for layer in self.layers[:-1]:
+            x = np.maximum(x @ layer["w"] + layer["b"], 0.0)
+        last = self.layers[-1]
+        action = np.tanh(x @ last["w"] + last["b"]) * self._scale + self._offset
+        return np.clip(action, self.action_low, self.action_high).astype(np.float32, copy=False)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """SB3-style alias; the actor is deterministic."""
+        return self(obs)
+
+    # -- file format ----------------------------------------------------------------
+    def save(self, path: str | Path, **metadata: Any) -> Path:
+        """Write atomically (temporary file, then rename); extra keyword args join the metadata."""
+        from safetensors.numpy import save_file
+
+        path = Path(path)
+        meta = dict(self.metadata, **metadata, format=FORMAT, obs_dim=self.obs_dim, act_dim=self.act_dim,
+                    hidden_sizes=[l["w"].shape[1] for l in self.layers[:-1]],
+                    action_low=self.action_low.tolist(), action_high=self.action_high.tolist())
+        tensors = {f"actor.{i}.{name}": np.ascontiguousarray(layer[name])
+                   for i, layer in enumerate(self.layers) for name in ("w", "b")}
+        tmp = path.with_name(path.name + ".tmp")
+        save_file(tensors, str(tmp), metadata={METADATA_KEY: json.dumps(meta)})
+        os.replace(tmp, path)
+        self.metadata = {k: v for k, v in meta.items() if k not in _DERIVED}
+        return path
+
+
+_DERIVED = ("format", "obs_dim", "act_dim", "hidden_sizes", "action_low", "action_high")
+
+
+def load_policy_file(path: str | Path) -> Policy:
+    from safetensors import SafetensorError, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"policy file not found: {path}")
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            raw_meta = (f.metadata() or {}).get(METADATA_KEY)
+            tensors = {name: f.get_tensor(name) for name in f.keys()}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise PolicyFileError(f"{path}: not a readable safetensors policy file ({exc})") from None
+    if raw_meta is None:
+        raise PolicyFileError(f"{path}: safetensors file without td3walker metadata")
+    try:
+        meta = json.loads(raw_meta)
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"format is {meta.get('format')!r}, expected {FORMAT!r}")
+        n_layers = len(meta["hidden_sizes"]) + 1
+        layers = [{"w": tensors[f"actor.{i}.w"], "b": tensors[f"actor.{i}.b"]} for i in range(n_layers)]
+        policy = Policy(layers, np.asarray(meta["action_low"]), np.asarray(meta["action_high"]),
+                        {k: v for k, v in meta.items() if k not in _DERIVED})
+    except (KeyError, ValueError, TypeError) as exc:
+        raise PolicyFileError(f"{path}: corrupt policy metadata or tensors ({exc})") from None
+    _check_shapes(path, policy, meta)
+    return policy
+
+
+def _check_shapes(path: Path, policy: Policy, meta: dict[str, Any]) -> None:
+    sizes = [meta["obs_dim"]] + list(meta["hidden_sizes"]) + [meta["act_dim"]]
+    for i, layer in enumerate(policy.layers):
+        expected_w, expected_b = (sizes[i], sizes[i + 1]), (sizes[i + 1],)
+        if layer["w"].shape != expected_w or layer["b"].shape != expected_b:
+            raise PolicyFileError(f"{path}: layer {i} has shapes {layer['w'].shape}/{layer['b'].shape}, "
+                                  f"metadata says {expected_w}/{expected_b}")
+    if policy.action_low.shape != (policy.act_dim,) or policy.action_high.shape != (policy.act_dim,):
+        raise PolicyFileError(f"{path}: action bounds do not match the action size {policy.act_dim}")

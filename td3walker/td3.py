@@ -1,0 +1,182 @@
+"""TD3 as pure functions over a learner-state pytree: equations (1)-(6) of the paper.
+
+Nothing here knows about gymnasium. ``make_learn`` returns one jitted function that
+appends a chunk of transitions to the replay buffer and runs a given number of
+updates on it (replay sampled inside the loop), so the host dispatches one call per
+chunk of env steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from td3walker import networks, replay as replay_lib
+from td3walker.networks import Params
+
+
+@dataclass(frozen=True)
+class TD3Spec:
+    """What the update needs: sizes, action bounds and hyperparameters (all static)."""
+
+    obs_dim: int
+    act_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    width: int = 256
+    depth: int = 2
+    gamma: float = 0.99
+    tau: float = 0.005
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    batch_size: int = 256
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    policy_delay: int = 2
+
+    @property
+    def scale(self) -> np.ndarray:
+        return (np.asarray(self.action_high, np.float32) - np.asarray(self.action_low, np.float32)) / 2
+
+    @property
+    def offset(self) -> np.ndarray:
+        return (np.asarray(self.action_high, np.float32) + np.asarray(self.action_low, np.float32)) / 2
+
+
+class LearnerState(NamedTuple):
+    actor: Params
+    critic: Params  # twin critic: leaves carry a leading axis of 2
+    actor_target: Params
+    critic_target: Params
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    key: jax.Array
+    updates: jax.Array  # critic updates done
+    actor_updates: jax.Array  # actor (and target) updates done
+
+
+class Metrics(NamedTuple):
+    critic_loss: jax.Array  # mean over the chunk's updates
+    actor_loss: jax.Array  # mean over the chunk's actor updates (0 if none)
+    q_mean: jax.Array  # mean Q1(s, a) over the chunk's batches
+
+
+def optimisers(spec: TD3Spec) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
+    return optax.adam(spec.actor_lr), optax.adam(spec.critic_lr)
+
+
+def init(spec: TD3Spec, key: jax.Array) -> LearnerState:
+    key, akey, ckey = jax.random.split(key, 3)
+    actor = networks.init_actor(akey, spec.obs_dim, spec.act_dim, spec.width, spec.depth)
+    critic = networks.init_twin_critic(ckey, spec.obs_dim, spec.act_dim, spec.width, spec.depth)
+    actor_tx, critic_tx = optimisers(spec)
+    copy = lambda tree: jax.tree.map(jnp.array, tree)  # noqa: E731  targets start equal, own buffers
+    return LearnerState(actor, critic, copy(actor), copy(critic), actor_tx.init(actor),
+                        critic_tx.init(critic), key, jnp.int32(0), jnp.int32(0))
+
+
+# -- the equations --------------------------------------------------------------------
+
+def target_actions(spec: TD3Spec, actor_target: Params, next_obs: jax.Array, eps: jax.Array) -> jax.Array:
+    """Eq. (1): a' = clip(mu_targ(s') + clip(eps, -c, c), a_low, a_high), eps ~ N(0, sigma)
+    already drawn (in units of the action half-range, one draw per action dimension)."""
+    scale, offset = jnp.asarray(spec.scale), jnp.asarray(spec.offset)
+    mu = networks.actor_apply(actor_target, next_obs, scale, offset)
+    noise = jnp.clip(eps, -spec.target_noise_clip, spec.target_noise_clip) * scale
+    return jnp.clip(mu + noise, jnp.asarray(spec.action_low), jnp.asarray(spec.action_high))
+
+
+def td_targets(spec: TD3Spec, critic_target: Params, reward, terminal, next_obs, next_action) -> jax.Array:
+    """Eq. (2): y = r + gamma * (1 - terminal) * min_i Q_targ_i(s', a')."""
+    q_next = networks.twin_critic_apply(critic_target, next_obs, next_action).min(axis=0)
+    return reward + spec.gamma * (1.0 - terminal) * q_next
+
+
+def critic_loss(critic: Params, obs, action, y) -> tuple[jax.Array, jax.Array]:
+    """Eq. (3): each critic's mean squared error to y, summed over the two critics
+    (their parameters are disjoint, so each gets its own MSE gradient)."""
+    q = networks.twin_critic_apply(critic, obs, action)
+    return ((q - y[None]) ** 2).mean(axis=1).sum(), q[0].mean()
+
+
+def actor_loss(spec: TD3Spec, actor: Params, critic: Params, obs) -> jax.Array:
+    """Eq. (4): the actor ascends Q1(s, mu(s)); we descend its negative mean."""
+    action = networks.actor_apply(actor, obs, jnp.asarray(spec.scale), jnp.asarray(spec.offset))
+    return -networks.single_critic_apply(critic, 0, obs, action).mean()
+
+
+def polyak(online: Params, target: Params, tau: float) -> Params:
+    """Eqs. (5)-(6): theta' <- tau * theta + (1 - tau) * theta'."""
+    return jax.tree.map(lambda o, t: tau * o + (1.0 - tau) * t, online, target)
+
+
+# -- one update and a chunk of them -----------------------------------------------------
+
+def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, key: jax.Array):
+    """One critic update; every ``policy_delay``-th one is followed by an actor update and
+    the soft update of all three targets. Returns (state, (critic_loss, actor_loss, q, did_actor))."""
+    actor_tx, critic_tx = optimisers(spec)
+    eps = spec.target_noise * jax.random.normal(key, batch.action.shape)
+    next_action = target_actions(spec, state.actor_target, batch.next_obs, eps)
+    y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
+    y = jax.lax.stop_gradient(y)
+    (c_loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
+        state.critic, batch.obs, batch.action, y)
+    c_updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
+    critic = optax.apply_updates(state.critic, c_updates)
+    updates = state.updates + 1
+    state = state._replace(critic=critic, critic_opt=critic_opt, updates=updates)
+
+    def actor_and_targets(state: LearnerState):
+        a_loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs)
+        a_updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, a_updates)
+        return state._replace(
+            actor=actor, actor_opt=actor_opt,
+            actor_target=polyak(actor, state.actor_target, spec.tau),
+            critic_target=polyak(state.critic, state.critic_target, spec.tau),
+            actor_updates=state.actor_updates + 1,
+        ), a_loss
+
+    do_actor = updates % spec.policy_delay == 0
+    state, a_loss = jax.lax.cond(do_actor, actor_and_targets, lambda s: (s, jnp.float32(0.0)), state)
+    return state, (c_loss, a_loss, q_mean, do_actor)
+
+
+def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, count: jax.Array):
+    """``count`` updates (a traced number, so no recompile when it changes), each on a fresh
+    uniform batch sampled inside the loop."""
+
+    def body(_, carry):
+        state, sums = carry
+        key, sample_key, noise_key = jax.random.split(state.key, 3)
+        batch = replay_lib.sample(replay, sample_key, spec.batch_size)
+        state, (c_loss, a_loss, q, did_actor) = update(spec, state._replace(key=key), batch, noise_key)
+        return state, (sums[0] + c_loss, sums[1] + a_loss, sums[2] + q, sums[3] + did_actor)
+
+    zero = jnp.float32(0.0)
+    state, (c_sum, a_sum, q_sum, n_actor) = jax.lax.fori_loop(0, count, body, (state, (zero, zero, zero, zero)))
+    n = jnp.maximum(count, 1).astype(jnp.float32)
+    return state, Metrics(c_sum / n, a_sum / jnp.maximum(n_actor, 1.0), q_sum / n)
+
+
+def make_learn(spec: TD3Spec):
+    """The jitted step the loop dispatches once a chunk: add ``n_new`` transitions of
+    ``chunk`` to the buffer, then run ``n_updates`` updates. State and buffer are donated."""
+
+    def learn(state, replay, chunk, n_new, n_updates):
+        replay = replay_lib.add(replay, chunk, n_new)
+        state, metrics = run_updates(spec, state, replay, n_updates)
+        return state, replay, metrics
+
+    return jax.jit(learn, donate_argnums=(0, 1))
+
+
+def actor_numpy(state: LearnerState) -> list[dict[str, np.ndarray]]:
+    """The online actor as numpy arrays (waits for pending updates to finish)."""
+    return [{"w": np.asarray(layer["w"]), "b": np.asarray(layer["b"])} for layer in state.actor]

@@ -1,0 +1,284 @@
+"""The training loop: act, store, update in chunks, evaluate, log, checkpoint.
+
+Env steps are collected ``chunk_size`` at a time with a numpy copy of the actor. After
+each chunk one jitted call appends the chunk to the replay buffer and runs the updates
+that are due (``updates_per_step`` per env step after ``learning_starts``). JAX runs that
+call asynchronously, so the env collects the next chunk while the learner works: the
+exploring actor is at most one chunk of updates old.
+
+Ctrl-C and SIGTERM stop the loop at the next chunk boundary; the checkpoint and policy are
+then written like at the end of a run, and ``RunResult.interrupted`` is set.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from td3walker import checkpoint, td3
+from td3walker import replay as replay_lib
+from td3walker.config import TD3Config
+from td3walker.envs import env_sizes, make_env
+from td3walker.errors import TD3WalkerError
+from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
+from td3walker.logs import RunLogger
+from td3walker.noise import exploration_sigma
+from td3walker.policy import Policy
+
+CONFIG_NAME = "config.toml"
+POLICY_NAME = "policy.safetensors"
+BEST_NAME = "best.safetensors"
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    env_steps: int
+    episodes: int
+    updates: int
+    actor_updates: int
+    wall_seconds: float
+    best_eval: float | None
+    last_eval: EvalResult | None
+    interrupted: bool
+
+    @property
+    def policy_path(self) -> Path:
+        return self.run_dir / POLICY_NAME
+
+    @property
+    def best_path(self) -> Path:
+        return self.run_dir / BEST_NAME
+
+
+def spec_from_config(config: TD3Config, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray) -> td3.TD3Spec:
+    a = config.algorithm
+    return td3.TD3Spec(obs_dim, act_dim, tuple(map(float, low)), tuple(map(float, high)), width=a.hidden_width,
+                       depth=a.hidden_depth, gamma=a.gamma, tau=a.tau, actor_lr=a.actor_lr, critic_lr=a.critic_lr,
+                       batch_size=a.batch_size, target_noise=a.target_noise, target_noise_clip=a.target_noise_clip,
+                       policy_delay=a.policy_delay)
+
+
+def updates_due(config: TD3Config, env_steps: int) -> int:
+    """Updates owed after ``env_steps`` env steps: ``updates_per_step`` for every step past
+    ``learning_starts`` (as in the reference TD3, which trains once t >= start_timesteps)."""
+    a = config.algorithm
+    return math.floor(max(0, env_steps - a.learning_starts) * a.updates_per_step + 1e-9)
+
+
+def default_run_dir(config: TD3Config) -> Path:
+    name = config.training.preset or config.env.id
+    return Path("runs") / f"{name}-seed{config.training.seed}-{datetime.now():%Y%m%d-%H%M%S}"
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM while training, so the loop can stop at a safe point."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> "_StopFlag":
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: the user really wants out
+        self.signal = signum
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool = False,
+          tensorboard: bool = True) -> RunResult:
+    """Train TD3 as ``config`` says; write everything into ``run_dir`` and return a summary."""
+    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(config)
+    if (run_dir / checkpoint.CHECKPOINT_NAME).exists() or (run_dir / POLICY_NAME).exists():
+        raise TD3WalkerError(f"run directory {run_dir} already holds a run: choose another --run-dir")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CONFIG_NAME).write_text(config.to_toml())
+    return _Loop(config, run_dir, progress, tensorboard).run()
+
+
+class _Loop:
+    def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool):
+        self.config, self.run_dir = config, run_dir
+        c, t = config, config.training
+        self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, terminal_on_fall_only=c.env.terminal_on_fall_only)
+        obs_dim, act_dim, self.low, self.high = env_sizes(self.env)
+        self.spec = spec_from_config(c, obs_dim, act_dim, self.low, self.high)
+        self.scale = (self.high - self.low) / 2
+        self.state = td3.init(self.spec, jax.random.PRNGKey(t.seed))
+        self.replay = replay_lib.empty(c.algorithm.replay_size, obs_dim, act_dim)
+        self.learn = td3.make_learn(self.spec)
+        self.rng = np.random.default_rng(t.seed)
+        self.logger = RunLogger(run_dir, tensorboard)
+        self.progress = progress
+        # loop counters
+        self.env_steps = self.episodes = self.learning_episodes = self.updates_dispatched = 0
+        self.best_eval: float | None = None
+        self.last_eval: EvalResult | None = None
+        self.wall_start = time.perf_counter()
+        self.obs, _ = self.env.reset(seed=t.seed)
+        self.ep_return = self.ep_training_return = 0.0
+        self.ep_length = 0
+        self.last_return: float | None = None
+
+    # -- acting -------------------------------------------------------------------------
+    def sigma(self) -> float:
+        learning_steps = self.env_steps - self.config.algorithm.learning_starts
+        return exploration_sigma(self.config.noise, learning_steps, self.learning_episodes)
+
+    def collect(self, n: int, actor: Policy) -> replay_lib.Batch:
+        """``n`` env steps into a fresh chunk (padded to chunk_size rows)."""
+        size = self.config.training.chunk_size
+        obs_dim, act_dim = self.spec.obs_dim, self.spec.act_dim
+        chunk = replay_lib.Batch(np.zeros((size, obs_dim), np.float32), np.zeros((size, act_dim), np.float32),
+                                 np.zeros(size, np.float32), np.zeros((size, obs_dim), np.float32),
+                                 np.zeros(size, np.float32))
+        starts = self.config.algorithm.learning_starts
+        for i in range(n):
+            if self.env_steps < starts:
+                action = self.rng.uniform(self.low, self.high).astype(np.float32)
+            else:
+                noise = self.rng.normal(0.0, self.sigma(), self.spec.act_dim) * self.scale
+                action = np.clip(actor(self.obs) + noise, self.low, self.high).astype(np.float32)
+            next_obs, reward, terminated, truncated, info = self.env.step(action)
+            chunk.obs[i], chunk.action[i], chunk.reward[i] = self.obs, action, reward
+            chunk.next_obs[i], chunk.terminal[i] = next_obs, float(terminated)
+            self.env_steps += 1
+            self.ep_return += info["true_reward"]
+            self.ep_training_return += float(reward)
+            self.ep_length += 1
+            if terminated or truncated:
+                self.end_episode(info)
+            else:
+                self.obs = next_obs
+        return chunk
+
+    def end_episode(self, info: dict) -> None:
+        self.episodes += 1
+        self.logger.episode({
+            "episode": self.episodes, "env_steps": self.env_steps, "return": self.ep_return,
+            "training_return": self.ep_training_return, "length": self.ep_length, "fell": info["fell"],
+            "reached_goal": info["reached_goal"], "sigma": self.sigma(),
+            "wall_seconds": time.perf_counter() - self.wall_start})
+        if self.env_steps > self.config.algorithm.learning_starts:
+            self.learning_episodes += 1
+        self.last_return = self.ep_return
+        self.ep_return = self.ep_training_return = 0.0
+        self.ep_length = 0
+        self.obs, _ = self.env.reset()
+
+    # -- the loop -------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        t = self.config.training
+        bar = _progress_bar(t.total_steps, self.progress)
+        interrupted = False
+        try:
+            with _StopFlag() as stop:
+                actor = self.policy()
+                pending_metrics = None
+                while self.env_steps < t.total_steps and stop.signal is None:
+                    before = self.env_steps
+                    n = min(t.chunk_size, t.total_steps - self.env_steps)
+                    chunk = self.collect(n, actor)
+                    actor = self.policy()  # waits for the chunk in flight; it is one chunk old from here on
+                    if pending_metrics is not None:
+                        self.log_learner(pending_metrics)
+                    n_updates = updates_due(self.config, self.env_steps) - self.updates_dispatched
+                    self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n, n_updates)
+                    self.updates_dispatched += n_updates
+                    pending_metrics = metrics if n_updates else None
+                    if t.eval_every and self.env_steps // t.eval_every > before // t.eval_every:
+                        self.evaluate()
+                    if t.checkpoint_every and self.env_steps // t.checkpoint_every > before // t.checkpoint_every:
+                        self.save_checkpoint()
+                    bar.update(n)
+                    bar.set_postfix_str(self.postfix(), refresh=False)
+                interrupted = stop.signal is not None
+        except BaseException:
+            try:  # nothing trained is lost to a crash or a second Ctrl-C
+                self.save_all(final=False)
+                print(f"td3walker: training stopped by an error; checkpoint and policy saved in {self.run_dir}")
+            except Exception as exc:  # the state itself may be what broke
+                print(f"td3walker: could not save the run after the error: {exc}")
+            raise
+        finally:
+            bar.close()
+        self.save_all(final=True)
+        return RunResult(self.run_dir, self.env_steps, self.episodes, int(self.state.updates),
+                         int(self.state.actor_updates), time.perf_counter() - self.wall_start,
+                         self.best_eval, self.last_eval, interrupted)
+
+    def policy(self) -> Policy:
+        return Policy(td3.actor_numpy(self.state), self.low, self.high, self.policy_metadata())
+
+    def policy_metadata(self) -> dict:
+        return {"env_id": self.config.env.id, "preset": self.config.training.preset,
+                "steps_trained": self.env_steps, "episodes_trained": self.episodes,
+                "seed": self.config.training.seed,
+                "eval_score": self.last_eval.mean if self.last_eval else None}
+
+    def log_learner(self, metrics: td3.Metrics) -> None:
+        self.logger.scalars(self.env_steps, {"losses/critic": float(metrics.critic_loss),
+                                             "losses/actor": float(metrics.actor_loss),
+                                             "losses/q1_mean": float(metrics.q_mean)})
+
+    def evaluate(self) -> None:
+        t = self.config.training
+        policy = self.policy()
+        result = run_episodes(policy, self.config.env.id, t.eval_episodes, EVAL_SEED_OFFSET + 1000 * t.seed)
+        self.last_eval = result
+        self.logger.evaluation({"env_steps": self.env_steps, "episodes": self.episodes, "mean": result.mean,
+                                "std": result.std, "min": result.min, "max": result.max,
+                                "fall_rate": result.fall_rate, "goal_rate": result.goal_rate,
+                                "mean_length": result.mean_length,
+                                "wall_seconds": time.perf_counter() - self.wall_start})
+        if self.best_eval is None or result.mean > self.best_eval:
+            self.best_eval = result.mean
+            policy.save(self.run_dir / BEST_NAME, eval_score=result.mean, eval_episodes=result.episodes)
+
+    def postfix(self) -> str:
+        parts = []
+        if self.last_return is not None:
+            parts.append(f"return {self.last_return:.1f}")
+        if self.last_eval is not None:
+            parts.append(f"eval {self.last_eval.mean:.1f}")
+        return ", ".join(parts)
+
+    def loop_state(self) -> dict:
+        return {"env_steps": self.env_steps, "episodes": self.episodes, "learning_episodes": self.learning_episodes,
+                "updates_dispatched": self.updates_dispatched, "best_eval": self.best_eval,
+                "numpy_rng": self.rng.bit_generator.state}
+
+    def save_checkpoint(self) -> None:
+        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, self.loop_state())
+
+    def save_all(self, final: bool) -> None:
+        try:
+            self.save_checkpoint()
+            self.policy().save(self.run_dir / POLICY_NAME)
+        finally:
+            if final:
+                self.logger.close()
+                self.env.close()
+
+
+def _progress_bar(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="step", disable=not enabled, dynamic_ncols=True, smoothing=0.05)
