@@ -38,7 +38,7 @@ def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[
     size = int(replay.size)
     for name, value in replay_lib.to_numpy(replay).items():
         tensors[f"replay.{name}"] = value[:size] if value.ndim else value
-    tensors = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
+    tensors = {k: np.array(v, order="C") for k, v in tensors.items()}  # keeps 0-d arrays 0-d
     meta = {"format": FORMAT, "replay_capacity": int(replay.reward.shape[0]), "loop": loop}
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata={"td3walker": json.dumps(meta)})
@@ -74,6 +74,7 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
     empty = replay_lib.to_numpy(replay_lib.empty(capacity, *_replay_dims(template)))
     arrays = {}
     for name, blank in empty.items():
+        blank = np.array(blank)  # writable
         stored = tensors.get(f"replay.{name}")
         if stored is None or stored.shape[1:] != blank.shape[1:]:
             raise CheckpointError(f"{path}: replay '{name}' is missing or has the wrong shape")

@@ -9,6 +9,7 @@ chunk of env steps.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -70,6 +71,7 @@ def optimisers(spec: TD3Spec) -> tuple[optax.GradientTransformation, optax.Gradi
     return optax.adam(spec.actor_lr), optax.adam(spec.critic_lr)
 
 
+@partial(jax.jit, static_argnums=0)  # one compile instead of dozens of small eager ones
 def init(spec: TD3Spec, key: jax.Array) -> LearnerState:
     key, akey, ckey = jax.random.split(key, 3)
     actor = networks.init_actor(akey, spec.obs_dim, spec.act_dim, spec.width, spec.depth)
@@ -81,6 +83,11 @@ def init(spec: TD3Spec, key: jax.Array) -> LearnerState:
 
 
 # -- the equations --------------------------------------------------------------------
+
+def smoothing_noise(spec: TD3Spec, key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """eps ~ N(0, sigma) of eq. (1), drawn independently for every action dimension."""
+    return spec.target_noise * jax.random.normal(key, shape)
+
 
 def target_actions(spec: TD3Spec, actor_target: Params, next_obs: jax.Array, eps: jax.Array) -> jax.Array:
     """Eq. (1): a' = clip(mu_targ(s') + clip(eps, -c, c), a_low, a_high), eps ~ N(0, sigma)
@@ -121,7 +128,7 @@ def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, key: jax
     """One critic update; every ``policy_delay``-th one is followed by an actor update and
     the soft update of all three targets. Returns (state, (critic_loss, actor_loss, q, did_actor))."""
     actor_tx, critic_tx = optimisers(spec)
-    eps = spec.target_noise * jax.random.normal(key, batch.action.shape)
+    eps = smoothing_noise(spec, key, batch.action.shape)
     next_action = target_actions(spec, state.actor_target, batch.next_obs, eps)
     y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
     y = jax.lax.stop_gradient(y)

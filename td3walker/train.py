@@ -194,7 +194,7 @@ class _Loop:
                 pending_metrics = None
                 while self.env_steps < t.total_steps and stop.signal is None:
                     before = self.env_steps
-                    n = min(t.chunk_size, t.total_steps - self.env_steps)
+                    n = self.chunk_length()
                     chunk = self.collect(n, actor)
                     actor = self.policy()  # waits for the chunk in flight; it is one chunk old from here on
                     if pending_metrics is not None:
@@ -203,13 +203,15 @@ class _Loop:
                     self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n, n_updates)
                     self.updates_dispatched += n_updates
                     pending_metrics = metrics if n_updates else None
-                    if t.eval_every and self.env_steps // t.eval_every > before // t.eval_every:
+                    if t.eval_every and self.env_steps % t.eval_every == 0:
                         self.evaluate()
                     if t.checkpoint_every and self.env_steps // t.checkpoint_every > before // t.checkpoint_every:
                         self.save_checkpoint()
                     bar.update(n)
                     bar.set_postfix_str(self.postfix(), refresh=False)
                 interrupted = stop.signal is not None
+                if t.eval_every and not interrupted and self.env_steps % t.eval_every:
+                    self.evaluate()  # a final score for the final policy
         except BaseException:
             try:  # nothing trained is lost to a crash or a second Ctrl-C
                 self.save_all(final=False)
@@ -223,6 +225,14 @@ class _Loop:
         return RunResult(self.run_dir, self.env_steps, self.episodes, int(self.state.updates),
                          int(self.state.actor_updates), time.perf_counter() - self.wall_start,
                          self.best_eval, self.last_eval, interrupted)
+
+    def chunk_length(self) -> int:
+        """Env steps in the next chunk: chunk_size, cut short to land on the next evaluation."""
+        t = self.config.training
+        n = min(t.chunk_size, t.total_steps - self.env_steps)
+        if t.eval_every:
+            n = min(n, t.eval_every - self.env_steps % t.eval_every)
+        return n
 
     def policy(self) -> Policy:
         return Policy(td3.actor_numpy(self.state), self.low, self.high, self.policy_metadata())

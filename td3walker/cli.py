@@ -1,0 +1,140 @@
+"""The ``td3walker`` command: parses arguments and calls the public API, nothing more."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from td3walker.errors import TD3WalkerError
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line (and exit code 2)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got '{text}'") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got '{text}'") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="td3walker", description="TD3 for BipedalWalker: train, evaluate, watch.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    train = sub.add_parser("train", help="train a policy", description="Train TD3. Settings apply in order: "
+                           "--preset, then --config, then each --set, then --seed/--steps/--eval-every.")
+    train.add_argument("--preset", default="walker", help="preset name (default: walker; see `td3walker presets`)")
+    train.add_argument("--config", metavar="FILE.toml", help="TOML file merged over the preset")
+    train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                       help="override one setting, e.g. --set algorithm.tau=0.01 (repeatable)")
+    train.add_argument("--seed", type=_non_negative_int, help="training seed (training.seed)")
+    train.add_argument("--steps", type=_positive_int, help="env steps to train (training.total_steps)")
+    train.add_argument("--eval-every", type=_non_negative_int, metavar="N",
+                       help="evaluate every N env steps; 0 turns evaluation off (training.eval_every)")
+    train.add_argument("--run-dir", metavar="DIR", help="where the run is written (default: runs/NAME-seedS-TIME)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    evaluate = sub.add_parser("evaluate", help="evaluate a policy on the true reward",
+                              description="Deterministic evaluation on the unmodified env and its true reward.")
+    evaluate.add_argument("policy", metavar="POLICY", help="policy file (.safetensors) or run directory")
+    evaluate.add_argument("--env", metavar="ID", help="gymnasium env id (default: the policy's own)")
+    evaluate.add_argument("--episodes", type=_positive_int, default=10, help="episodes (default: 10)")
+    evaluate.add_argument("--seed", type=_non_negative_int, default=0,
+                          help="episode i is reset with seed SEED+i (default: 0)")
+    evaluate.add_argument("--json", action="store_true", help="print the result as one JSON object")
+
+    sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
+    return parser
+
+
+def cmd_train(args) -> int:
+    from td3walker.api import train
+    from td3walker.config import TD3Config, parse_override
+
+    config = TD3Config.preset(args.preset)
+    if args.config:
+        config = TD3Config.from_toml(args.config, base=config)
+    for text in args.overrides:
+        config = config.override(*parse_override(text))
+    for key, value in (("training.seed", args.seed), ("training.total_steps", args.steps),
+                       ("training.eval_every", args.eval_every)):
+        if value is not None:
+            config = config.override(key, value)
+    result = train(config, args.run_dir, progress=not args.quiet)
+    best = f"{result.best_eval:.1f}" if result.best_eval is not None else "none"
+    print(f"{'interrupted' if result.interrupted else 'finished'}: {result.env_steps} env steps, "
+          f"{result.episodes} episodes, {result.updates} updates in {result.wall_seconds:.0f} s; best eval {best}")
+    print(f"run directory: {result.run_dir}  (policy: {result.policy_path.name}, checkpoint: checkpoint.safetensors)")
+    return EXIT_INTERRUPTED if result.interrupted else 0
+
+
+def cmd_evaluate(args) -> int:
+    from td3walker.api import evaluate, load_policy, policy_path
+
+    path = policy_path(args.policy)
+    result = evaluate(load_policy(path), args.env, args.episodes, args.seed)
+    if args.json:
+        print(json.dumps(dict(result.summary(), policy=str(path))))
+        return 0
+    print(f"{path}  on {result.env_id}, {result.episodes} episodes (seeds {args.seed}..{args.seed + result.episodes - 1})")
+    print(f"  return  mean {result.mean:.1f}  std {result.std:.1f}  min {result.min:.1f}  max {result.max:.1f}")
+    print(f"  falls {result.fall_rate:.0%}  goals {result.goal_rate:.0%}  mean length {result.mean_length:.0f}")
+    return 0
+
+
+def cmd_presets(args) -> int:
+    from td3walker.config import TD3Config, preset_names
+
+    print(f"{'preset':<18}{'env':<28}{'width':>6}  improvements")
+    for name in preset_names():
+        c = TD3Config.preset(name)
+        tricks = []
+        if c.env.fall_reward != -100.0:
+            tricks.append(f"fall reward {c.env.fall_reward:g}")
+        if c.env.terminal_on_fall_only:
+            tricks.append("terminal on fall only")
+        if c.noise.schedule != "constant":
+            tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}")
+        print(f"{name:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "presets": cmd_presets}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except TD3WalkerError as exc:
+        print(f"td3walker: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("td3walker: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,67 @@
+import jax
+import numpy as np
+import pytest
+
+from td3walker import checkpoint, td3
+from td3walker import replay as replay_lib
+from td3walker.errors import CheckpointError
+
+
+def trained_state(rng, capacity=300, n=200):
+    spec = td3.TD3Spec(3, 1, (-2.0,), (2.0,), width=8, batch_size=16)
+    state = td3.init(spec, jax.random.PRNGKey(0))
+    chunk = replay_lib.Batch(rng.standard_normal((n, 3)).astype(np.float32), rng.uniform(-2, 2, (n, 1)).astype(np.float32),
+                             rng.standard_normal(n).astype(np.float32), rng.standard_normal((n, 3)).astype(np.float32),
+                             np.zeros(n, np.float32))
+    replay = replay_lib.add(replay_lib.empty(capacity, 3, 1), chunk, n)
+    state, _ = td3.run_updates(spec, state, replay, 5)
+    return spec, state, replay
+
+
+def test_round_trip_restores_every_array(tmp_path):
+    rng = np.random.default_rng(0)
+    spec, state, replay = trained_state(rng)
+    loop = {"env_steps": 200, "numpy_rng": rng.bit_generator.state}
+    path = checkpoint.save(tmp_path / "c.safetensors", state, replay, loop)
+    template = td3.init(spec, jax.random.PRNGKey(99))
+    restored, restored_replay, restored_loop = checkpoint.load(path, template, 300)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert np.asarray(a).dtype == np.asarray(b).dtype
+    for a, b in zip(replay, restored_replay):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert restored_loop == loop
+    assert int(restored.updates) == 5 and int(restored.actor_updates) == 2
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    rng = np.random.default_rng(1)
+    spec, state, replay = trained_state(rng)
+    path = checkpoint.save(tmp_path / "c.safetensors", state, replay, {})
+    template = td3.init(spec, jax.random.PRNGKey(0))
+    with pytest.raises(CheckpointError, match="not found"):
+        checkpoint.load(tmp_path / "none.safetensors", template, 300)
+    truncated = tmp_path / "t.safetensors"
+    truncated.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        checkpoint.load(truncated, template, 300)
+    with pytest.raises(CheckpointError, match="replay capacity"):
+        checkpoint.load(path, template, 999)
+    wider = td3.init(td3.TD3Spec(3, 1, (-2.0,), (2.0,), width=16), jax.random.PRNGKey(0))
+    with pytest.raises(CheckpointError, match="wrong shape"):
+        checkpoint.load(path, wider, 300)
+
+
+def test_write_is_atomic(tmp_path, monkeypatch):
+    rng = np.random.default_rng(2)
+    spec, state, replay = trained_state(rng)
+    path = checkpoint.save(tmp_path / "c.safetensors", state, replay, {"env_steps": 1})
+    good = path.read_bytes()
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("safetensors.numpy.save_file", crash)
+    with pytest.raises(OSError):
+        checkpoint.save(path, state, replay, {"env_steps": 2})
+    assert path.read_bytes() == good  # the previous checkpoint is intact

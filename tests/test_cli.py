@@ -1,0 +1,115 @@
+"""The command line: a walker smoke run, evaluate, presets, Ctrl-C and every bad-input case."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from td3walker.cli import main
+from td3walker.logs import read_csv
+
+RUN_FILES = ("config.toml", "episodes.csv", "evaluations.csv", "checkpoint.safetensors", "policy.safetensors",
+             "best.safetensors")
+
+
+@pytest.fixture(scope="module")
+def walker_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("cli") / "walker"
+    code = main(["train", "--steps", "3000", "--set", "algorithm.learning_starts=1000", "--run-dir", str(run_dir),
+                 "--quiet"])
+    assert code == 0
+    return run_dir
+
+
+def test_train_smoke_writes_every_file(walker_run):
+    for name in RUN_FILES:
+        assert (walker_run / name).is_file(), name
+    assert any((walker_run / "tb").glob("events.out.tfevents.*"))
+    episodes = read_csv(walker_run / "episodes.csv")
+    assert episodes and episodes[-1]["env_steps"] <= 3000
+    assert set(episodes[0]) >= {"episode", "env_steps", "return", "length", "fell", "reached_goal", "sigma",
+                                "wall_seconds"}
+    evals = read_csv(walker_run / "evaluations.csv")
+    assert evals[-1]["env_steps"] == 3000  # final evaluation
+    assert "fall_reward = -1.0" in (walker_run / "config.toml").read_text()
+
+
+def test_evaluate_reads_the_run(walker_run, capsys):
+    assert main(["evaluate", str(walker_run), "--episodes", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["episodes"] == 2 and result["env_id"] == "BipedalWalker-v3"
+    for key in ("mean", "std", "min", "max", "fall_rate", "goal_rate", "mean_length"):
+        assert key in result
+    assert main(["evaluate", str(walker_run / "policy.safetensors"), "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "mean" in out and "falls" in out
+
+
+def test_presets_lists_each(capsys):
+    assert main(["presets"]) == 0
+    out = capsys.readouterr().out
+    for name, env, width in (("walker", "BipedalWalker-v3", "120"), ("hardcore", "BipedalWalkerHardcore-v3", "190"),
+                             ("walker-baseline", "BipedalWalker-v3", "120")):
+        line = next(l for l in out.splitlines() if l.split()[0] == name)
+        assert env in line and width in line
+    assert "plain TD3" in out and "terminal on fall only" in out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train", "--preset", "nope"], "unknown preset 'nope'"),
+    (["train", "--set", "algorithm.nope=1"], "unknown key 'algorithm.nope'"),
+    (["train", "--set", "algorithm.tau=abc"], "'algorithm.tau' must be a number"),
+    (["train", "--set", "algorithm.gamma=2"], "'algorithm.gamma' must be in [0, 1]"),
+    (["train", "--config", "/no/such.toml"], "config file not found"),
+    (["train", "--set", "env.id=NoSuchEnv-v0", "--steps", "10"], "unknown or unusable env id 'NoSuchEnv-v0'"),
+    (["train", "--steps", "0"], "--steps: expected a positive integer"),
+    (["train", "--seed", "x"], "--seed: expected an integer >= 0"),
+    (["evaluate", "/no/such/policy.safetensors"], "policy not found"),
+    (["evaluate", "POLICY", "--env", "Pendulum-v1"], "'Pendulum-v1' has 3 and 1"),
+    (["evaluate", "POLICY", "--env", "NoSuchEnv-v0"], "unknown or unusable env id"),
+    (["evaluate", "POLICY", "--episodes", "0"], "--episodes: expected a positive integer"),
+    (["evaluate", "CORRUPT"], "not a readable safetensors"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, message, walker_run, tmp_path, capsys):
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(b"garbage")
+    argv = [str(walker_run / "policy.safetensors") if a == "POLICY" else str(corrupt) if a == "CORRUPT" else a
+            for a in argv]
+    code = run_cli(argv)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def run_cli(argv):
+    """main()'s exit code, whether it returns it or argparse exits with it."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+def test_ctrl_c_saves_and_exits_130(tmp_path):
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "td3walker.cli", "train", "--steps", "100000", "--eval-every", "0",
+           "--set", "algorithm.learning_starts=500", "--run-dir", str(run_dir), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    episodes = run_dir / "episodes.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not episodes.exists() or len(episodes.read_text().splitlines()) < 12):
+        time.sleep(0.2)  # wait until learning is under way (past 500 steps)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in out and str(run_dir) in out
+    assert (run_dir / "policy.safetensors").is_file() and (run_dir / "checkpoint.safetensors").is_file()
+    from td3walker import load_policy
+    policy = load_policy(run_dir / "policy.safetensors")
+    assert 500 < policy.metadata["steps_trained"] < 100000

@@ -1,0 +1,99 @@
+import pytest
+
+from td3walker.config import TD3Config, parse_override, preset_names
+from td3walker.errors import ConfigError
+
+
+def test_presets_exist_and_differ_as_documented():
+    assert set(preset_names()) >= {"walker", "hardcore", "walker-baseline"}
+    walker, hardcore, base = (TD3Config.preset(n) for n in ("walker", "hardcore", "walker-baseline"))
+    assert walker.env.id == "BipedalWalker-v3" and walker.algorithm.hidden_width == 120
+    assert walker.env.fall_reward == -1.0 and walker.env.terminal_on_fall_only
+    assert walker.noise.schedule == "linear" and walker.noise.sigma > walker.noise.sigma_final
+    assert hardcore.env.id == "BipedalWalkerHardcore-v3" and hardcore.algorithm.hidden_width == 190
+    assert hardcore.env.fall_reward == -1.0 and hardcore.env.terminal_on_fall_only
+    assert base.env.fall_reward == -100.0 and not base.env.terminal_on_fall_only
+    assert base.noise.schedule == "constant"
+    assert base.algorithm == walker.algorithm  # only the improvements differ
+    assert walker.training.preset == "walker"
+
+
+def test_toml_round_trip(tmp_path):
+    config = TD3Config.preset("hardcore").override("algorithm.tau", 0.02)
+    path = tmp_path / "c.toml"
+    path.write_text(config.to_toml())
+    assert TD3Config.from_toml(path) == config
+
+
+def test_file_merges_over_base(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[algorithm]\nbatch_size = 128\n[noise]\nschedule = 'exponential'\n")
+    config = TD3Config.from_toml(path, base=TD3Config.preset("walker"))
+    assert config.algorithm.batch_size == 128 and config.noise.schedule == "exponential"
+    assert config.algorithm.hidden_width == 120  # untouched keys keep the preset's value
+
+
+@pytest.mark.parametrize("text, key, value", [
+    ("algorithm.tau=0.01", "algorithm.tau", 0.01),
+    ("training.total_steps=5000", "training.total_steps", 5000),
+    ("env.terminal_on_fall_only=false", "env.terminal_on_fall_only", False),
+    ("noise.schedule=exponential", "noise.schedule", "exponential"),
+    ("env.id=Pendulum-v1", "env.id", "Pendulum-v1"),
+])
+def test_overrides_parse_and_apply(text, key, value):
+    config = TD3Config().override(*parse_override(text))
+    section, name = key.split(".")
+    assert getattr(getattr(config, section), name) == value
+
+
+def test_int_accepted_for_float_and_integral_float_for_int():
+    config = TD3Config().override("algorithm.tau", 1).override("training.total_steps", 2e4)
+    assert config.algorithm.tau == 1.0 and isinstance(config.algorithm.tau, float)
+    assert config.training.total_steps == 20000 and isinstance(config.training.total_steps, int)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("algorithm.nope=1", "unknown key 'algorithm.nope'"),
+    ("nosection.tau=1", "unknown section 'nosection'"),
+    ("tau=1", "SECTION.KEY=VALUE"),
+    ("algorithm.tau", "SECTION.KEY=VALUE"),
+    ("algorithm.tau=fast", "'algorithm.tau' must be a number"),
+    ("algorithm.batch_size=2.5", "'algorithm.batch_size' must be an integer"),
+    ("env.terminal_on_fall_only=1", "'env.terminal_on_fall_only' must be true or false"),
+    ("algorithm.tau=0", "'algorithm.tau' must be in (0, 1]"),
+    ("algorithm.gamma=1.5", "'algorithm.gamma' must be in [0, 1]"),
+    ("algorithm.batch_size=0", "'algorithm.batch_size' must be >= 1"),
+    ("noise.schedule=cosine", "'noise.schedule' must be one of constant, linear, exponential"),
+    ("training.eval_every=-1", "'training.eval_every' must be >= 0"),
+    ("algorithm.replay_size=10", "'algorithm.replay_size' must be >= batch_size"),
+    ("env.fall_reward=nan", "'env.fall_reward' must be a finite number"),
+])
+def test_bad_values_name_the_key(text, message):
+    with pytest.raises(ConfigError) as info:
+        TD3Config().override(*parse_override(text))
+    assert message in str(info.value)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        TD3Config.from_toml(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[algorithm\ntau = ")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        TD3Config.from_toml(bad)
+    bad.write_text("[algorithm]\nlearning_rate = 0.1\n")
+    with pytest.raises(ConfigError, match="unknown key 'algorithm.learning_rate'"):
+        TD3Config.from_toml(bad)
+    bad.write_text("algorithm = 3\n")
+    with pytest.raises(ConfigError, match="must be a table"):
+        TD3Config.from_toml(bad)
+
+
+def test_unknown_preset():
+    with pytest.raises(ConfigError, match="unknown preset 'walkr'.*walker"):
+        TD3Config.preset("walkr")
+
+
+def test_config_is_frozen():
+    with pytest.raises(Exception):
+        TD3Config().algorithm.tau = 0.1

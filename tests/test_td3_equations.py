@@ -1,0 +1,223 @@
+"""Equations (1)-(6) against an independent numpy computation on random inputs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from td3walker import networks, td3
+from td3walker import replay as replay_lib
+
+OBS, ACT, WIDTH, BATCH = 5, 3, 16, 32
+LOW = np.array([-1.0, -2.0, 0.0], np.float32)
+HIGH = np.array([1.0, 2.0, 3.0], np.float32)
+
+
+def make_spec(**kw):
+    return td3.TD3Spec(OBS, ACT, tuple(LOW), tuple(HIGH), width=WIDTH, depth=2, batch_size=BATCH, **kw)
+
+
+def to_np(tree):
+    return jax.tree.map(np.asarray, tree)
+
+
+def np_mlp(layers, x):
+    """Forward pass in float64 numpy; returns output and the hidden pre-activations."""
+    pre = []
+    for layer in layers[:-1]:
+        z = x @ np.float64(layer["w"]) + np.float64(layer["b"])
+        pre.append(z)
+        x = np.maximum(z, 0)
+    return x @ np.float64(layers[-1]["w"]) + np.float64(layers[-1]["b"]), pre
+
+
+def np_actor(layers, obs):
+    out, _ = np_mlp(layers, obs)
+    return np.tanh(out) * (HIGH - LOW) / 2 + (HIGH + LOW) / 2
+
+
+def critic_i(critic, i):
+    return [{"w": np.asarray(l["w"][i]), "b": np.asarray(l["b"][i])} for l in critic]
+
+
+def np_q(layers, obs, act):
+    return np_mlp(layers, np.concatenate([obs, act], axis=1))[0][:, 0]
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def state():
+    return td3.init(make_spec(), jax.random.PRNGKey(7))
+
+
+def test_targets_equal_online_networks_at_init(state):
+    for online, target in ((state.actor, state.actor_target), (state.critic, state.critic_target)):
+        for a, b in zip(jax.tree.leaves(online), jax.tree.leaves(target)):
+            np.testing.assert_array_equal(a, b)
+    # the twin critics are two different networks
+    assert not np.allclose(state.critic[0]["w"][0], state.critic[0]["w"][1])
+
+
+def test_eq1_target_action_smoothing(state, rng):
+    spec = make_spec(target_noise_clip=0.5)
+    next_obs = rng.standard_normal((BATCH, OBS)).astype(np.float32) * 3
+    eps = rng.standard_normal((BATCH, ACT)).astype(np.float32)  # often beyond the clip
+    got = np.asarray(td3.target_actions(spec, state.actor_target, next_obs, eps))
+    scale = (HIGH - LOW) / 2
+    expected = np.clip(np_actor(to_np(state.actor_target), next_obs) + np.clip(eps, -0.5, 0.5) * scale, LOW, HIGH)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    assert np.all(got >= LOW) and np.all(got <= HIGH)
+
+
+def test_eq1_noise_is_independent_per_dimension_and_has_sigma():
+    draws = np.asarray(td3.smoothing_noise(make_spec(target_noise=0.2), jax.random.PRNGKey(3), (8192, ACT)))
+    assert abs(draws.mean()) < 0.01
+    assert abs(draws.std() - 0.2) < 0.01
+    corr = np.corrcoef(draws.T)
+    assert np.all(np.abs(corr[np.triu_indices(ACT, 1)]) < 0.06)
+
+
+def test_eq2_clipped_double_q_target(state, rng):
+    spec = make_spec(gamma=0.97)
+    reward = rng.standard_normal(BATCH).astype(np.float32)
+    terminal = (rng.random(BATCH) < 0.3).astype(np.float32)
+    next_obs = rng.standard_normal((BATCH, OBS)).astype(np.float32)
+    next_action = rng.uniform(LOW, HIGH, (BATCH, ACT)).astype(np.float32)
+    # make the target critics differ from each other and from the online ones
+    critic_target = jax.tree.map(lambda x: x + 0.1 * jnp.asarray(rng.standard_normal(x.shape), jnp.float32),
+                                 state.critic_target)
+    got = np.asarray(td3.td_targets(spec, critic_target, reward, terminal, next_obs, next_action))
+    q1 = np_q(critic_i(critic_target, 0), next_obs, next_action)
+    q2 = np_q(critic_i(critic_target, 1), next_obs, next_action)
+    expected = reward + 0.97 * (1 - terminal) * np.minimum(q1, q2)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got[terminal == 1], reward[terminal == 1], rtol=1e-6)
+
+
+def test_eq3_critic_loss_and_gradient(state, rng):
+    obs = rng.standard_normal((BATCH, OBS)).astype(np.float32)
+    act = rng.uniform(LOW, HIGH, (BATCH, ACT)).astype(np.float32)
+    y = rng.standard_normal(BATCH).astype(np.float32) * 5
+    (loss, _), grads = jax.value_and_grad(td3.critic_loss, has_aux=True)(state.critic, obs, act, y)
+    expected_loss = 0.0
+    for i in range(2):
+        layers = critic_i(state.critic, i)
+        x = np.concatenate([obs, act], axis=1)
+        q, pre = np_mlp(layers, x)
+        err = q[:, 0] - y
+        expected_loss += np.mean(err ** 2)
+        # gradient of critic i's own MSE w.r.t. its output layer: 2/N * h^T err and 2/N * sum err
+        h = np.maximum(pre[-1], 0)
+        np.testing.assert_allclose(grads[-1]["w"][i][:, 0], 2 / BATCH * h.T @ err, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(grads[-1]["b"][i][0], 2 / BATCH * err.sum(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(loss, expected_loss, rtol=1e-5)
+
+
+def np_dq_da(layers, obs, act):
+    """dQ/da for a ReLU MLP critic, by hand."""
+    x = np.concatenate([obs, act], axis=1)
+    _, pre = np_mlp(layers, x)
+    g = np.broadcast_to(np.float64(layers[-1]["w"][:, 0]), (len(x), layers[-1]["w"].shape[0]))
+    for layer, z in zip(reversed(layers[:-1]), reversed(pre)):
+        g = (g * (z > 0)) @ np.float64(layer["w"]).T
+    return g[:, OBS:]
+
+
+def test_eq4_actor_ascends_q1(state, rng):
+    spec = make_spec()
+    obs = rng.standard_normal((BATCH, OBS)).astype(np.float32)
+    loss, grads = jax.value_and_grad(td3.actor_loss, argnums=1)(spec, state.actor, state.critic, obs)
+    actor = to_np(state.actor)
+    act = np_actor(actor, obs)
+    q1_layers = critic_i(state.critic, 0)
+    np.testing.assert_allclose(loss, -np_q(q1_layers, obs, act).mean(), rtol=1e-5, atol=1e-6)
+    # chain rule to the actor's output bias: -1/N sum dQ1/da * scale * (1 - tanh^2)
+    pre_tanh, _ = np_mlp(actor, obs)
+    dq = np_dq_da(q1_layers, obs, act)
+    expected_bias_grad = -(dq * (HIGH - LOW) / 2 * (1 - np.tanh(pre_tanh) ** 2)).mean(axis=0)
+    np.testing.assert_allclose(grads[-1]["b"], expected_bias_grad, rtol=1e-4, atol=1e-6)
+    # Q2 plays no part in the actor's loss
+    zero_q2 = jax.tree.map(lambda x: x.at[1].set(0.0), state.critic)
+    np.testing.assert_allclose(td3.actor_loss(spec, state.actor, zero_q2, obs), loss, rtol=1e-6)
+
+
+def test_eq5_eq6_polyak(rng):
+    online = [{"w": rng.standard_normal((3, 4)).astype(np.float32), "b": rng.standard_normal(4).astype(np.float32)}]
+    target = [{"w": rng.standard_normal((3, 4)).astype(np.float32), "b": rng.standard_normal(4).astype(np.float32)}]
+    got = td3.polyak(online, target, 0.3)
+    for key in ("w", "b"):
+        np.testing.assert_allclose(got[0][key], 0.3 * online[0][key] + 0.7 * target[0][key], rtol=1e-6)
+
+
+def filled_replay(rng, n=500):
+    replay = replay_lib.empty(1000, OBS, ACT)
+    chunk = replay_lib.Batch(rng.standard_normal((n, OBS)).astype(np.float32),
+                             rng.uniform(LOW, HIGH, (n, ACT)).astype(np.float32),
+                             rng.standard_normal(n).astype(np.float32),
+                             rng.standard_normal((n, OBS)).astype(np.float32),
+                             (rng.random(n) < 0.1).astype(np.float32))
+    return replay_lib.add(replay, chunk, n)
+
+
+def test_update_delays_actor_and_moves_targets_by_exactly_tau(state, rng):
+    spec = make_spec(policy_delay=3, tau=0.05)
+    replay = filled_replay(rng)
+    batch = replay_lib.sample(replay, jax.random.PRNGKey(0), BATCH)
+    update = jax.jit(lambda s, b, k: td3.update(spec, s, b, k))
+    s = state
+    for i in range(1, 7):
+        before = s
+        s, (_, _, _, did_actor) = update(s, batch, jax.random.PRNGKey(i))
+        assert int(s.updates) == i
+        assert bool(did_actor) == (i % 3 == 0)
+        assert int(s.actor_updates) == i // 3
+        # critics move on every update
+        assert not np.allclose(s.critic[0]["w"], before.critic[0]["w"])
+        if i % 3:
+            for a, b in zip(jax.tree.leaves((s.actor, s.actor_target, s.critic_target)),
+                            jax.tree.leaves((before.actor, before.actor_target, before.critic_target))):
+                np.testing.assert_array_equal(a, b)
+        else:
+            assert not np.allclose(s.actor[0]["w"], before.actor[0]["w"])
+            for new, old_t, new_t in ((s.actor, before.actor_target, s.actor_target),
+                                      (s.critic, before.critic_target, s.critic_target)):
+                for n_, o_, t_ in zip(jax.tree.leaves(new), jax.tree.leaves(old_t), jax.tree.leaves(new_t)):
+                    np.testing.assert_allclose(t_, 0.05 * np.asarray(n_) + 0.95 * np.asarray(o_), rtol=1e-5, atol=1e-7)
+
+
+def test_critic_step_reduces_td_error_on_a_fixed_batch(state, rng):
+    spec = make_spec()
+    replay = filled_replay(rng)
+    batch = replay_lib.sample(replay, jax.random.PRNGKey(1), BATCH)
+    key = jax.random.PRNGKey(2)
+    eps = td3.smoothing_noise(spec, key, batch.action.shape)
+    y = td3.td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs,
+                       td3.target_actions(spec, state.actor_target, batch.next_obs, eps))
+    loss_before, _ = td3.critic_loss(state.critic, batch.obs, batch.action, y)
+    # the same batch and smoothing noise each step; a large delay keeps the targets fixed
+    step = jax.jit(lambda s: td3.update(make_spec(policy_delay=1000, critic_lr=1e-2), s, batch, key)[0])
+    s = state
+    for _ in range(50):
+        s = step(s)
+    loss_after, _ = td3.critic_loss(s.critic, batch.obs, batch.action, y)
+    assert float(loss_after) < 0.5 * float(loss_before)
+
+
+def test_run_updates_counts_exactly(state, rng):
+    spec = make_spec(policy_delay=2)
+    replay = filled_replay(rng)
+    s, metrics = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n))(state, replay, 37)
+    assert int(s.updates) == 37 and int(s.actor_updates) == 18
+    assert np.isfinite(float(metrics.critic_loss))
+
+
+def test_twin_critic_is_two_independent_mlps(state, rng):
+    obs = rng.standard_normal((BATCH, OBS)).astype(np.float32)
+    act = rng.uniform(LOW, HIGH, (BATCH, ACT)).astype(np.float32)
+    q = np.asarray(networks.twin_critic_apply(state.critic, obs, act))
+    for i in range(2):
+        np.testing.assert_allclose(q[i], np_q(critic_i(state.critic, i), obs, act), rtol=1e-5, atol=1e-5)

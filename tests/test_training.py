@@ -1,0 +1,59 @@
+"""The loop: exact update counts, learning on Pendulum, and a walker smoke run."""
+
+import numpy as np
+import pytest
+
+import td3walker
+from td3walker import TD3Config
+from td3walker.logs import read_csv
+from td3walker.train import updates_due
+
+
+def pendulum_config(**training):
+    return TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"},
+        "algorithm": {"hidden_width": 64, "learning_starts": 1000, "batch_size": 128},
+        "noise": {"sigma": 0.1},
+        "training": {"total_steps": 8000, "eval_every": 4000, "eval_episodes": 5, "checkpoint_every": 0, **training},
+    })
+
+
+@pytest.mark.parametrize("updates_per_step, chunk_size, delay", [(1.0, 64, 2), (0.5, 50, 3), (2.0, 7, 2)])
+def test_chunked_loop_does_exactly_the_configured_updates(tmp_path, updates_per_step, chunk_size, delay):
+    config = TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"},
+        "algorithm": {"hidden_width": 16, "learning_starts": 300, "batch_size": 32,
+                      "updates_per_step": updates_per_step, "policy_delay": delay},
+        "training": {"total_steps": 1001, "eval_every": 0, "chunk_size": chunk_size, "checkpoint_every": 0},
+    })
+    result = td3walker.train(config, tmp_path / "run", tensorboard=False)
+    expected = int((1001 - 300) * updates_per_step)
+    assert updates_due(config, 1001) == expected
+    assert result.env_steps == 1001
+    assert result.updates == expected
+    assert result.actor_updates == expected // delay
+    assert result.episodes == 5  # Pendulum: 200-step episodes
+
+
+def test_learns_pendulum(tmp_path):
+    result = td3walker.train(pendulum_config(), tmp_path / "run", tensorboard=False)
+    final = td3walker.evaluate(result.policy_path, "Pendulum-v1", episodes=5, seed=100)
+    assert final.mean > -400, f"Pendulum mean return {final.mean:.0f} after 8000 steps"
+    evals = read_csv(tmp_path / "run" / "evaluations.csv")
+    assert [row["env_steps"] for row in evals] == [4000, 8000]
+
+
+def test_same_seed_same_run(tmp_path):
+    config = pendulum_config(total_steps=1500, eval_every=0)
+    a = td3walker.train(config, tmp_path / "a", tensorboard=False)
+    b = td3walker.train(config, tmp_path / "b", tensorboard=False)
+    obs = np.random.default_rng(0).standard_normal((10, 3)).astype(np.float32)
+    np.testing.assert_array_equal(td3walker.load_policy(a.policy_path)(obs), td3walker.load_policy(b.policy_path)(obs))
+    assert read_csv(tmp_path / "a" / "episodes.csv")[-1]["return"] == read_csv(tmp_path / "b" / "episodes.csv")[-1]["return"]
+
+
+def test_refuses_to_overwrite_a_run(tmp_path):
+    config = pendulum_config(total_steps=300, eval_every=0)
+    td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
+    with pytest.raises(td3walker.errors.TD3WalkerError, match="already holds a run"):
+        td3walker.train(config, tmp_path / "run", tensorboard=False)
