@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 
 from td3walker.config import TD3Config
-from td3walker.errors import PolicyFileError, TD3WalkerError
+from td3walker.errors import PolicyFileError
 from td3walker.evaluate import EvalResult, evaluate_policy
 from td3walker.policy import Policy, load_policy_file
 from td3walker.train import BEST_NAME, POLICY_NAME, RunResult
@@ -18,8 +19,28 @@ def train(config: TD3Config | None = None, run_dir: str | Path | None = None, pr
     return _train(config or TD3Config.preset("walker"), run_dir, progress, tensorboard)
 
 
+SHIPPED_POLICIES = {
+    "BipedalWalker-v3": "bipedalwalker-v3.safetensors",
+    "BipedalWalkerHardcore-v3": "bipedalwalkerhardcore-v3.safetensors",
+}
+
+
+def shipped_policy_path(env_id: str) -> Path:
+    """The pretrained policy shipped in ``td3walker/policies`` for ``env_id``."""
+    name = SHIPPED_POLICIES.get(env_id)
+    path = Path(str(resources.files("td3walker.policies").joinpath(name))) if name else None
+    if path is None or not path.is_file():
+        have = [e for e, n in SHIPPED_POLICIES.items()
+                if resources.files("td3walker.policies").joinpath(n).is_file()]
+        raise PolicyFileError(f"no shipped policy for '{env_id}' (shipped: {', '.join(have) or 'none'})")
+    return path
+
+
 def policy_path(path: str | Path) -> Path:
-    """A policy file itself, or a run directory's best policy (its final one if it has no best)."""
+    """A policy file itself, a run directory's best policy (its final one if it has no best),
+    or, given an env id such as ``BipedalWalker-v3``, the policy shipped for it."""
+    if not Path(path).exists() and str(path) in SHIPPED_POLICIES:
+        return shipped_policy_path(str(path))
     path = Path(path)
     if path.is_dir():
         for name in (BEST_NAME, POLICY_NAME):
@@ -27,19 +48,20 @@ def policy_path(path: str | Path) -> Path:
                 return path / name
         raise PolicyFileError(f"run directory {path} holds no {BEST_NAME} or {POLICY_NAME}")
     if not path.exists():
-        raise PolicyFileError(f"policy not found: {path} (give a .safetensors policy file or a run directory)")
+        raise PolicyFileError(f"policy not found: {path} (give a .safetensors policy file, a run directory "
+                              f"or an env id with a shipped policy: {', '.join(SHIPPED_POLICIES)})")
     return path
 
 
 def load_policy(path: str | Path) -> Policy:
+    """A policy file, a run directory, or an env id with a shipped policy."""
     return load_policy_file(policy_path(path))
 
 
-def evaluate(policy: Policy | str | Path, env_id: str | None = None, episodes: int = 10, seed: int = 0) -> EvalResult:
+def evaluate(policy: Policy | str | Path, env_id: str | None = None, episodes: int = 10, seed: int = 0,
+             video: str | Path | None = None) -> EvalResult:
     """Mean, std, min, max of the true return, fall and goal rate over ``episodes`` deterministic
-    episodes; episode i is reset with seed ``seed + i``."""
+    episodes; episode i is reset with seed ``seed + i``. ``video`` records the first episode."""
     if not isinstance(policy, Policy):
         policy = load_policy(policy)
-    if episodes < 1:
-        raise TD3WalkerError(f"episodes must be >= 1, got {episodes}")
-    return evaluate_policy(policy, env_id, episodes, seed)
+    return evaluate_policy(policy, env_id, episodes, seed, video)

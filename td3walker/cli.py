@@ -58,12 +58,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate = sub.add_parser("evaluate", help="evaluate a policy on the true reward",
                               description="Deterministic evaluation on the unmodified env and its true reward.")
-    evaluate.add_argument("policy", metavar="POLICY", help="policy file (.safetensors) or run directory")
+    evaluate.add_argument("policy", metavar="POLICY",
+                          help="policy file (.safetensors), run directory, or an env id to use its shipped policy")
     evaluate.add_argument("--env", metavar="ID", help="gymnasium env id (default: the policy's own)")
     evaluate.add_argument("--episodes", type=_positive_int, default=10, help="episodes (default: 10)")
     evaluate.add_argument("--seed", type=_non_negative_int, default=0,
                           help="episode i is reset with seed SEED+i (default: 0)")
     evaluate.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    evaluate.add_argument("--video", metavar="FILE", help="also record the first episode (.mp4 or .gif)")
+
+    demo = sub.add_parser("demo", help="watch a shipped policy walk",
+                          description="Play the shipped policy for one episode and write a video of it.")
+    demo.add_argument("--env", default="BipedalWalker-v3", metavar="ID",
+                      help="BipedalWalker-v3 (default) or BipedalWalkerHardcore-v3")
+    demo.add_argument("--policy", metavar="POLICY", help="play this policy file or run directory instead")
+    demo.add_argument("--out", metavar="FILE", help="video file, .mp4 or .gif (default: ENV-demo.mp4)")
+    demo.add_argument("--seed", type=_non_negative_int, default=0, help="episode seed (default: 0)")
+
+    plot = sub.add_parser("plot", help="plot learning curves of runs",
+                          description="Training return per episode with its moving average and the evaluations.")
+    plot.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    plot.add_argument("--out", default="learning-curve.png", metavar="FILE.png", help="default: learning-curve.png")
+    plot.add_argument("--x", choices=["episode", "env_steps"], default="episode", help="x axis (default: episode)")
+    plot.add_argument("--window", type=_positive_int, default=100, help="moving-average window (default: 100)")
+    plot.add_argument("--title", help="plot title")
 
     sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
     return parser
@@ -86,6 +104,8 @@ def cmd_train(args) -> int:
     best = f"{result.best_eval:.1f}" if result.best_eval is not None else "none"
     print(f"{'interrupted' if result.interrupted else 'finished'}: {result.env_steps} env steps, "
           f"{result.episodes} episodes, {result.updates} updates in {result.wall_seconds:.0f} s; best eval {best}")
+    if result.learning_steps_per_second:
+        print(f"throughput while learning: {result.learning_steps_per_second:.0f} env steps/s")
     print(f"run directory: {result.run_dir}  (policy: {result.policy_path.name}, checkpoint: checkpoint.safetensors)")
     return EXIT_INTERRUPTED if result.interrupted else 0
 
@@ -94,13 +114,39 @@ def cmd_evaluate(args) -> int:
     from td3walker.api import evaluate, load_policy, policy_path
 
     path = policy_path(args.policy)
-    result = evaluate(load_policy(path), args.env, args.episodes, args.seed)
+    result = evaluate(load_policy(path), args.env, args.episodes, args.seed, video=args.video)
+    if args.video:
+        print(f"video of episode 1: {args.video}", file=sys.stderr)
     if args.json:
         print(json.dumps(dict(result.summary(), policy=str(path))))
         return 0
     print(f"{path}  on {result.env_id}, {result.episodes} episodes (seeds {args.seed}..{args.seed + result.episodes - 1})")
     print(f"  return  mean {result.mean:.1f}  std {result.std:.1f}  min {result.min:.1f}  max {result.max:.1f}")
     print(f"  falls {result.fall_rate:.0%}  goals {result.goal_rate:.0%}  mean length {result.mean_length:.0f}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    import time
+
+    from td3walker.api import evaluate, load_policy, policy_path
+
+    path = policy_path(args.policy or args.env)
+    policy = load_policy(path)
+    out = args.out or f"{args.env.lower()}-demo.mp4"
+    start = time.perf_counter()
+    result = evaluate(policy, args.env, episodes=1, seed=args.seed, video=out)
+    outcome = "reached the goal" if result.goal_rate else "fell" if result.fall_rate else "ran out of time"
+    print(f"{args.env}, seed {args.seed}: return {result.mean:.1f} in {result.mean_length:.0f} steps, {outcome}")
+    print(f"video: {out}  ({time.perf_counter() - start:.1f} s to play and record; policy {path})")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from td3walker.plots import plot_runs
+
+    out = plot_runs(args.runs, args.out, x_axis=args.x, window=args.window, title=args.title)
+    print(f"plot: {out}")
     return 0
 
 
@@ -121,7 +167,8 @@ def cmd_presets(args) -> int:
     return 0
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "presets": cmd_presets}
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "demo": cmd_demo, "plot": cmd_plot,
+            "presets": cmd_presets}
 
 
 def main(argv: list[str] | None = None) -> int:

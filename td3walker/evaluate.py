@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from td3walker.envs import env_sizes, make_env
-from td3walker.errors import PolicyFileError
+from td3walker.errors import PolicyFileError, TD3WalkerError
 
 # Seeds of periodic evaluations during training: far from the training env's seed.
 EVAL_SEED_OFFSET = 1_000_000
@@ -100,11 +101,49 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, episodes:
         env.close()
 
 
-def evaluate_policy(policy, env_id: str | None = None, episodes: int = 10, seed: int = 0) -> EvalResult:
-    """Evaluate a ``Policy`` (deterministic actions) on ``env_id`` (default: the policy's own env)."""
+class VideoRecorder:
+    """Collects every ``frame_skip``-th rendered frame of an episode and writes MP4 or GIF
+    (by the file's suffix) at real-time speed."""
+
+    SUFFIXES = (".mp4", ".gif")
+
+    def __init__(self, path: str | Path, frame_skip: int = 2):
+        self.path = Path(path)
+        if self.path.suffix.lower() not in self.SUFFIXES:
+            raise TD3WalkerError(f"video file must end in .mp4 or .gif, got '{self.path.name}'")
+        if not self.path.parent.is_dir():
+            raise TD3WalkerError(f"folder for the video does not exist: {self.path.parent}")
+        self.frame_skip = frame_skip
+        self.frames: list[np.ndarray] = []
+        self.fps = 50
+
+    def __call__(self, step: int, env) -> None:
+        self.fps = env.metadata.get("render_fps", 50)
+        if step % self.frame_skip == 0:
+            self.frames.append(env.render())
+
+    def write(self) -> Path:
+        import imageio.v2 as imageio
+
+        fps = self.fps / self.frame_skip
+        if self.path.suffix.lower() == ".gif":
+            imageio.mimsave(self.path, self.frames, duration=1000 / fps, loop=0)
+        else:
+            imageio.mimsave(self.path, self.frames, fps=fps, macro_block_size=8)
+        return self.path
+
+
+def evaluate_policy(policy, env_id: str | None = None, episodes: int = 10, seed: int = 0,
+                    video: str | Path | None = None) -> EvalResult:
+    """Evaluate a ``Policy`` (deterministic actions) on ``env_id`` (default: the policy's own env);
+    with ``video``, the first episode is also recorded to that MP4 or GIF file."""
     env_id = env_id or policy.env_id
     if not env_id:
         raise PolicyFileError("the policy file names no env: pass env_id")
     if episodes < 1:
-        raise ValueError("episodes must be >= 1")
-    return run_episodes(policy, env_id, episodes, seed, policy=policy)
+        raise TD3WalkerError(f"episodes must be >= 1, got {episodes}")
+    recorder = VideoRecorder(video) if video is not None else None
+    result = run_episodes(policy, env_id, episodes, seed, on_frame=recorder, policy=policy)
+    if recorder is not None:
+        recorder.write()
+    return result

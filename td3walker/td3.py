@@ -124,34 +124,40 @@ def polyak(online: Params, target: Params, tau: float) -> Params:
 
 # -- one update and a chunk of them -----------------------------------------------------
 
-def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, key: jax.Array):
-    """One critic update; every ``policy_delay``-th one is followed by an actor update and
-    the soft update of all three targets. Returns (state, (critic_loss, actor_loss, q, did_actor))."""
-    actor_tx, critic_tx = optimisers(spec)
+def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, key: jax.Array):
+    """Eqs. (1)-(3): one gradient step of both critics towards the clipped double-Q target."""
+    _, critic_tx = optimisers(spec)
     eps = smoothing_noise(spec, key, batch.action.shape)
     next_action = target_actions(spec, state.actor_target, batch.next_obs, eps)
     y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
-    y = jax.lax.stop_gradient(y)
-    (c_loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
-        state.critic, batch.obs, batch.action, y)
-    c_updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
-    critic = optax.apply_updates(state.critic, c_updates)
-    updates = state.updates + 1
-    state = state._replace(critic=critic, critic_opt=critic_opt, updates=updates)
+    (loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
+        state.critic, batch.obs, batch.action, jax.lax.stop_gradient(y))
+    updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
+    critic = optax.apply_updates(state.critic, updates)
+    return state._replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1), loss, q_mean
 
-    def actor_and_targets(state: LearnerState):
-        a_loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs)
-        a_updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
-        actor = optax.apply_updates(state.actor, a_updates)
-        return state._replace(
-            actor=actor, actor_opt=actor_opt,
-            actor_target=polyak(actor, state.actor_target, spec.tau),
-            critic_target=polyak(state.critic, state.critic_target, spec.tau),
-            actor_updates=state.actor_updates + 1,
-        ), a_loss
 
-    do_actor = updates % spec.policy_delay == 0
-    state, a_loss = jax.lax.cond(do_actor, actor_and_targets, lambda s: (s, jnp.float32(0.0)), state)
+def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch):
+    """Eq. (4) for the actor, then eqs. (5)-(6) for all three targets."""
+    actor_tx, _ = optimisers(spec)
+    loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs)
+    updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
+    actor = optax.apply_updates(state.actor, updates)
+    return state._replace(
+        actor=actor, actor_opt=actor_opt,
+        actor_target=polyak(actor, state.actor_target, spec.tau),
+        critic_target=polyak(state.critic, state.critic_target, spec.tau),
+        actor_updates=state.actor_updates + 1,
+    ), loss
+
+
+def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, key: jax.Array):
+    """One critic update; every ``policy_delay``-th one is followed by the actor and target
+    updates. Returns (state, (critic_loss, actor_loss, q1_mean, did_actor))."""
+    state, c_loss, q_mean = critic_update(spec, state, batch, key)
+    do_actor = state.updates % spec.policy_delay == 0
+    state, a_loss = jax.lax.cond(do_actor, lambda s: actor_and_target_update(spec, s, batch),
+                                 lambda s: (s, jnp.float32(0.0)), state)
     return state, (c_loss, a_loss, q_mean, do_actor)
 
 

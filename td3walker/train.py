@@ -49,6 +49,8 @@ class RunResult:
     best_eval: float | None
     last_eval: EvalResult | None
     interrupted: bool
+    # env steps/s once learning started, without the time spent evaluating and checkpointing
+    learning_steps_per_second: float | None = None
 
     @property
     def policy_path(self) -> Path:
@@ -132,6 +134,8 @@ class _Loop:
         self.best_eval: float | None = None
         self.last_eval: EvalResult | None = None
         self.wall_start = time.perf_counter()
+        self.learning_start: tuple[float, int] | None = None  # (clock, env steps) at the first update
+        self.paused_seconds = 0.0  # evaluation and checkpoint time after learning started
         self.obs, _ = self.env.reset(seed=t.seed)
         self.ep_return = self.ep_training_return = 0.0
         self.ep_length = 0
@@ -200,16 +204,22 @@ class _Loop:
                     if pending_metrics is not None:
                         self.log_learner(pending_metrics)
                     n_updates = updates_due(self.config, self.env_steps) - self.updates_dispatched
+                    if n_updates and self.learning_start is None:
+                        self.learning_start = (time.perf_counter(), before)
                     self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n, n_updates)
                     self.updates_dispatched += n_updates
                     pending_metrics = metrics if n_updates else None
+                    paused = time.perf_counter()
                     if t.eval_every and self.env_steps % t.eval_every == 0:
                         self.evaluate()
                     if t.checkpoint_every and self.env_steps // t.checkpoint_every > before // t.checkpoint_every:
                         self.save_checkpoint()
+                    if self.learning_start is not None:
+                        self.paused_seconds += time.perf_counter() - paused
                     bar.update(n)
                     bar.set_postfix_str(self.postfix(), refresh=False)
                 interrupted = stop.signal is not None
+                speed = self.learning_speed()
                 if t.eval_every and not interrupted and self.env_steps % t.eval_every:
                     self.evaluate()  # a final score for the final policy
         except BaseException:
@@ -224,7 +234,16 @@ class _Loop:
         self.save_all(final=True)
         return RunResult(self.run_dir, self.env_steps, self.episodes, int(self.state.updates),
                          int(self.state.actor_updates), time.perf_counter() - self.wall_start,
-                         self.best_eval, self.last_eval, interrupted)
+                         self.best_eval, self.last_eval, interrupted, speed)
+
+    def learning_speed(self) -> float | None:
+        """Env steps/s since the first update, waiting for the learner's last chunk."""
+        if self.learning_start is None:
+            return None
+        jax.block_until_ready(self.state)
+        clock, steps = self.learning_start
+        seconds = time.perf_counter() - clock - self.paused_seconds
+        return (self.env_steps - steps) / seconds if seconds > 0 else None
 
     def chunk_length(self) -> int:
         """Env steps in the next chunk: chunk_size, cut short to land on the next evaluation."""

@@ -1,0 +1,72 @@
+"""Learning curves like the paper's figures 2-4: return per training episode, its moving
+average, and the evaluation points, for one or several runs overlaid."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from td3walker.errors import TD3WalkerError
+from td3walker.logs import read_csv
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at each point (fewer at the start)."""
+    cumsum = np.cumsum(np.insert(values, 0, 0.0))
+    counts = np.minimum(np.arange(1, len(values) + 1), window)
+    return (cumsum[1:] - cumsum[np.arange(1, len(values) + 1) - counts]) / counts
+
+
+def load_run_curves(run_dir: Path) -> tuple[list[dict], list[dict]]:
+    episodes_csv = run_dir / "episodes.csv"
+    if not episodes_csv.is_file():
+        raise TD3WalkerError(f"{run_dir} is not a run directory (no episodes.csv)")
+    evals_csv = run_dir / "evaluations.csv"
+    try:
+        episodes = read_csv(episodes_csv)
+        evals = read_csv(evals_csv) if evals_csv.is_file() else []
+    except (ValueError, KeyError) as exc:
+        raise TD3WalkerError(f"{run_dir}: unreadable CSV ({exc})") from None
+    return episodes, evals
+
+
+def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | None = None,
+              x_axis: str = "episode", window: int = 100, title: str | None = None) -> Path:
+    """Write a PNG: each run's training return per episode (faint), its ``window``-episode
+    moving average, and its evaluation means (markers). ``x_axis`` is episode or env_steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if x_axis not in ("episode", "env_steps"):
+        raise TD3WalkerError(f"x axis must be 'episode' or 'env_steps', got '{x_axis}'")
+    out = Path(out)
+    if out.suffix.lower() != ".png":
+        raise TD3WalkerError(f"plot file must end in .png, got '{out.name}'")
+    labels = labels or [Path(d).name for d in run_dirs]
+    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
+    for i, (run_dir, label) in enumerate(zip(run_dirs, labels)):
+        episodes, evals = load_run_curves(Path(run_dir))
+        if not episodes:
+            continue
+        color = f"C{i % 10}"
+        x = np.array([row[x_axis] for row in episodes])
+        returns = np.array([row["return"] for row in episodes])
+        ax.plot(x, returns, color=color, alpha=0.18, linewidth=0.7)
+        ax.plot(x, moving_average(returns, window), color=color, linewidth=1.8, label=f"{label} ({window}-episode mean)")
+        if evals:
+            ex = np.array([row["episodes" if x_axis == "episode" else "env_steps"] for row in evals])
+            ax.plot(ex, [row["mean"] for row in evals], "o", color=color, markersize=3.5, markeredgecolor="black",
+                    markeredgewidth=0.4, label=f"{label} evaluations")
+    ax.axhline(300, color="grey", linestyle="--", linewidth=0.8)
+    ax.set_xlabel("training episode" if x_axis == "episode" else "env steps")
+    ax.set_ylabel("return (true reward)")
+    ax.set_title(title or "td3walker learning curves")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
