@@ -3,16 +3,16 @@
 The public API:
 
 - ``TD3Config``: the configuration (``TD3Config.preset("walker")``, ``.override(key, value)``).
-- ``train(config, run_dir=None) -> RunResult``.
+- ``train(config, run_dir=None) -> RunResult``; ``resume(run_dir)`` continues a run.
 - ``evaluate(policy, env_id=None, episodes=10, seed=0) -> EvalResult``: deterministic,
   on the unmodified env and its true reward.
 - ``load_policy(path) -> Policy``: a policy file or a run directory.
 - ``Policy``: ``policy(obs)`` gives float32 actions, numpy only.
 """
 
-from td3walker.api import evaluate, load_policy, train
+from td3walker.api import evaluate, load_policy, resume, train
 from td3walker.config import TD3Config
 from td3walker.policy import Policy
 
-__all__ = ["TD3Config", "train", "evaluate", "load_policy", "Policy"]
+__all__ = ["TD3Config", "train", "resume", "evaluate", "load_policy", "Policy"]
 __version__ = "0.1.0"

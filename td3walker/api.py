@@ -10,6 +10,7 @@ from td3walker.errors import PolicyFileError
 from td3walker.evaluate import EvalResult, evaluate_policy
 from td3walker.policy import Policy, load_policy_file
 from td3walker.train import BEST_NAME, POLICY_NAME, RunResult
+from td3walker.train import resume as _resume
 from td3walker.train import train as _train
 
 
@@ -17,6 +18,12 @@ def train(config: TD3Config | None = None, run_dir: str | Path | None = None, pr
           tensorboard: bool = True) -> RunResult:
     """Train on ``config`` (default: the ``walker`` preset)."""
     return _train(config or TD3Config.preset("walker"), run_dir, progress, tensorboard)
+
+
+def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool = False,
+           tensorboard: bool = True) -> RunResult:
+    """Continue a run from its last checkpoint; ``total_steps`` may extend its budget."""
+    return _resume(run_dir, total_steps, progress, tensorboard)
 
 
 SHIPPED_POLICIES = {

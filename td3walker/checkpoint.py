@@ -30,11 +30,15 @@ def _named_leaves(tree) -> dict[str, np.ndarray]:
     return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
 
 
-def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[str, Any]) -> Path:
-    """Write the checkpoint atomically. The replay buffer is stored only up to its fill."""
+def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[str, Any],
+         loop_arrays: dict[str, np.ndarray] | None = None) -> Path:
+    """Write the checkpoint atomically. The replay buffer is stored only up to its fill;
+    ``loop_arrays`` are the loop's own arrays (stored as ``loop.NAME``)."""
     from safetensors.numpy import save_file
 
     tensors = {f"learner{name}": value for name, value in _named_leaves(state).items()}
+    for name, value in (loop_arrays or {}).items():
+        tensors[f"loop.{name}"] = np.asarray(value)
     size = int(replay.size)
     for name, value in replay_lib.to_numpy(replay).items():
         tensors[f"replay.{name}"] = value[:size] if value.ndim else value
@@ -46,9 +50,10 @@ def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[
     return path
 
 
-def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerState, replay_lib.Replay, dict]:
+def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerState, replay_lib.Replay, dict, dict]:
     """Read a checkpoint into the structure of ``template`` (a freshly initialised learner of
-    the same config); every array's name and shape must match."""
+    the same config); every array's name and shape must match. Returns (learner, replay,
+    loop metadata, loop arrays)."""
     from safetensors import SafetensorError, safe_open
 
     if not path.is_file():
@@ -83,7 +88,8 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
             arrays[name] = blank
         else:
             arrays[name] = stored
-    return state, replay_lib.from_numpy(arrays), meta["loop"]
+    loop_arrays = {name[len("loop."):]: value for name, value in tensors.items() if name.startswith("loop.")}
+    return state, replay_lib.from_numpy(arrays), meta["loop"], loop_arrays
 
 
 def _replay_dims(state: LearnerState) -> tuple[int, int]:

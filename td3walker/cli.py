@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train a policy", description="Train TD3. Settings apply in order: "
                            "--preset, then --config, then each --set, then --seed/--steps/--eval-every.")
-    train.add_argument("--preset", default="walker", help="preset name (default: walker; see `td3walker presets`)")
+    train.add_argument("--preset", help="preset name (default: walker; see `td3walker presets`)")
     train.add_argument("--config", metavar="FILE.toml", help="TOML file merged over the preset")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="override one setting, e.g. --set algorithm.tau=0.01 (repeatable)")
@@ -54,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--eval-every", type=_non_negative_int, metavar="N",
                        help="evaluate every N env steps; 0 turns evaluation off (training.eval_every)")
     train.add_argument("--run-dir", metavar="DIR", help="where the run is written (default: runs/NAME-seedS-TIME)")
+    train.add_argument("--resume", metavar="RUN_DIR",
+                       help="continue this run from its last checkpoint (only --steps may change it)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
 
     evaluate = sub.add_parser("evaluate", help="evaluate a policy on the true reward",
@@ -88,10 +90,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_train(args) -> int:
-    from td3walker.api import train
+    from td3walker.api import resume, train
     from td3walker.config import TD3Config, parse_override
 
-    config = TD3Config.preset(args.preset)
+    if args.resume:
+        given = [flag for flag, value in (("--config", args.config), ("--set", args.overrides), ("--seed", args.seed),
+                                          ("--eval-every", args.eval_every), ("--run-dir", args.run_dir))
+                 if value not in (None, [])]
+        if args.preset:
+            given.insert(0, "--preset")
+        if given:
+            raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(given)}")
+        return _report(resume(args.resume, args.steps, progress=not args.quiet))
+    config = TD3Config.preset(args.preset or "walker")
     if args.config:
         config = TD3Config.from_toml(args.config, base=config)
     for text in args.overrides:
@@ -100,7 +111,10 @@ def cmd_train(args) -> int:
                        ("training.eval_every", args.eval_every)):
         if value is not None:
             config = config.override(key, value)
-    result = train(config, args.run_dir, progress=not args.quiet)
+    return _report(train(config, args.run_dir, progress=not args.quiet))
+
+
+def _report(result) -> int:
     best = f"{result.best_eval:.1f}" if result.best_eval is not None else "none"
     print(f"{'interrupted' if result.interrupted else 'finished'}: {result.env_steps} env steps, "
           f"{result.episodes} episodes, {result.updates} updates in {result.wall_seconds:.0f} s; best eval {best}")

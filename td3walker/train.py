@@ -13,6 +13,7 @@ then written like at the end of a run, and ``RunResult.interrupted`` is set.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import threading
 import time
@@ -27,7 +28,7 @@ from td3walker import checkpoint, td3
 from td3walker import replay as replay_lib
 from td3walker.config import TD3Config
 from td3walker.envs import env_sizes, make_env
-from td3walker.errors import TD3WalkerError
+from td3walker.errors import CheckpointError, TD3WalkerError
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
@@ -109,14 +110,33 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
     """Train TD3 as ``config`` says; write everything into ``run_dir`` and return a summary."""
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(config)
     if (run_dir / checkpoint.CHECKPOINT_NAME).exists() or (run_dir / POLICY_NAME).exists():
-        raise TD3WalkerError(f"run directory {run_dir} already holds a run: choose another --run-dir")
+        raise TD3WalkerError(f"run directory {run_dir} already holds a run: choose another --run-dir, "
+                             f"or continue it with --resume {run_dir}")
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CONFIG_NAME).write_text(config.to_toml())
-    return _Loop(config, run_dir, progress, tensorboard).run()
+    loop = _Loop(config, run_dir, progress, tensorboard)
+    loop.reset_env(seed=config.training.seed)
+    return loop.run()
+
+
+def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool = False,
+           tensorboard: bool = True) -> RunResult:
+    """Continue a run from its last checkpoint exactly where it stopped (``total_steps``
+    may raise the run's budget)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / CONFIG_NAME).is_file():
+        raise CheckpointError(f"{run_dir} is not a run directory (no {CONFIG_NAME})")
+    config = TD3Config.from_toml(run_dir / CONFIG_NAME)
+    if total_steps is not None:
+        config = config.override("training.total_steps", total_steps)
+        (run_dir / CONFIG_NAME).write_text(config.to_toml())
+    loop = _Loop(config, run_dir, progress, tensorboard, resuming=True)
+    loop.restore(run_dir / checkpoint.CHECKPOINT_NAME)
+    return loop.run()
 
 
 class _Loop:
-    def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool):
+    def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool, resuming: bool = False):
         self.config, self.run_dir = config, run_dir
         c, t = config, config.training
         self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, terminal_on_fall_only=c.env.terminal_on_fall_only)
@@ -127,7 +147,8 @@ class _Loop:
         self.replay = replay_lib.empty(c.algorithm.replay_size, obs_dim, act_dim)
         self.learn = td3.make_learn(self.spec)
         self.rng = np.random.default_rng(t.seed)
-        self.logger = RunLogger(run_dir, tensorboard)
+        self.tensorboard = tensorboard
+        self.logger = None if resuming else RunLogger(run_dir, tensorboard)
         self.progress = progress
         # loop counters
         self.env_steps = self.episodes = self.learning_episodes = self.updates_dispatched = 0
@@ -136,10 +157,45 @@ class _Loop:
         self.wall_start = time.perf_counter()
         self.learning_start: tuple[float, int] | None = None  # (clock, env steps) at the first update
         self.paused_seconds = 0.0  # evaluation and checkpoint time after learning started
-        self.obs, _ = self.env.reset(seed=t.seed)
         self.ep_return = self.ep_training_return = 0.0
         self.ep_length = 0
         self.last_return: float | None = None
+        self.actor: Policy | None = None  # the exploring actor: one chunk of updates behind the learner
+        # how the current episode began and what it did, so a resumed run can replay it exactly
+        self.episode_reset: dict = {}
+        self.episode_actions: list[np.ndarray] = []
+
+    def reset_env(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.episode_reset = {"seed": seed}
+        else:
+            self.episode_reset = {"rng_state": self.env.unwrapped.np_random.bit_generator.state}
+        self.episode_actions = []
+        self.obs, _ = self.env.reset(seed=seed)
+
+    def restore(self, path: Path) -> None:
+        """Load learner, buffer and counters, cut the logs back to the checkpoint, and replay the
+        unfinished episode's actions so the env is where the checkpoint left it."""
+        self.state, self.replay, loop, arrays = checkpoint.load(path, self.state, self.config.algorithm.replay_size)
+        for key in ("env_steps", "episodes", "learning_episodes", "updates_dispatched", "best_eval",
+                    "ep_return", "ep_training_return", "ep_length", "last_return"):
+            setattr(self, key, loop[key])
+        self.rng.bit_generator.state = loop["numpy_rng"]
+        self.wall_start = time.perf_counter() - loop["wall_seconds"]
+        n_layers = len(self.state.actor)
+        self.actor = Policy([{"w": arrays[f"actor.{i}.w"], "b": arrays[f"actor.{i}.b"]} for i in range(n_layers)],
+                            self.low, self.high)
+        reset = loop["episode_reset"]
+        if "seed" in reset:
+            self.reset_env(seed=reset["seed"])
+        else:
+            self.env.unwrapped.np_random.bit_generator.state = reset["rng_state"]
+            self.reset_env()
+        for action in arrays.get("episode_actions", np.zeros((0, self.spec.act_dim), np.float32)):
+            self.obs, *_ = self.env.step(action)
+            self.episode_actions.append(action)
+        truncate_logs(self.run_dir, self.env_steps)
+        self.logger = RunLogger(self.run_dir, self.tensorboard)
 
     # -- acting -------------------------------------------------------------------------
     def sigma(self) -> float:
@@ -161,6 +217,7 @@ class _Loop:
                 noise = self.rng.normal(0.0, self.sigma(), self.spec.act_dim) * self.scale
                 action = np.clip(actor(self.obs) + noise, self.low, self.high).astype(np.float32)
             next_obs, reward, terminated, truncated, info = self.env.step(action)
+            self.episode_actions.append(action)
             chunk.obs[i], chunk.action[i], chunk.reward[i] = self.obs, action, reward
             chunk.next_obs[i], chunk.terminal[i] = next_obs, float(terminated)
             self.env_steps += 1
@@ -185,7 +242,7 @@ class _Loop:
         self.last_return = self.ep_return
         self.ep_return = self.ep_training_return = 0.0
         self.ep_length = 0
-        self.obs, _ = self.env.reset()
+        self.reset_env()
 
     # -- the loop -------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -194,13 +251,14 @@ class _Loop:
         interrupted = False
         try:
             with _StopFlag() as stop:
-                actor = self.policy()
+                if self.actor is None:
+                    self.actor = self.policy()
                 pending_metrics = None
                 while self.env_steps < t.total_steps and stop.signal is None:
                     before = self.env_steps
                     n = self.chunk_length()
-                    chunk = self.collect(n, actor)
-                    actor = self.policy()  # waits for the chunk in flight; it is one chunk old from here on
+                    chunk = self.collect(n, self.actor)
+                    self.actor = self.policy()  # waits for the chunk in flight; one chunk old from here on
                     if pending_metrics is not None:
                         self.log_learner(pending_metrics)
                     n_updates = updates_due(self.config, self.env_steps) - self.updates_dispatched
@@ -292,10 +350,20 @@ class _Loop:
     def loop_state(self) -> dict:
         return {"env_steps": self.env_steps, "episodes": self.episodes, "learning_episodes": self.learning_episodes,
                 "updates_dispatched": self.updates_dispatched, "best_eval": self.best_eval,
-                "numpy_rng": self.rng.bit_generator.state}
+                "ep_return": self.ep_return, "ep_training_return": self.ep_training_return,
+                "ep_length": self.ep_length, "last_return": self.last_return,
+                "numpy_rng": self.rng.bit_generator.state, "episode_reset": self.episode_reset,
+                "wall_seconds": time.perf_counter() - self.wall_start}
+
+    def loop_arrays(self) -> dict[str, np.ndarray]:
+        actor = self.actor or self.policy()
+        arrays = {f"actor.{i}.{k}": layer[k] for i, layer in enumerate(actor.layers) for k in ("w", "b")}
+        arrays["episode_actions"] = np.array(self.episode_actions, np.float32).reshape(-1, self.spec.act_dim)
+        return arrays
 
     def save_checkpoint(self) -> None:
-        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, self.loop_state())
+        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, self.loop_state(),
+                        self.loop_arrays())
 
     def save_all(self, final: bool) -> None:
         try:
@@ -305,6 +373,23 @@ class _Loop:
             if final:
                 self.logger.close()
                 self.env.close()
+
+
+def truncate_logs(run_dir: Path, env_steps: int) -> None:
+    """Drop CSV rows logged after the checkpoint (a run killed between two checkpoints
+    logged episodes that the resumed run will play again)."""
+    for name in ("episodes.csv", "evaluations.csv"):
+        path = run_dir / name
+        if not path.exists():
+            continue
+        lines = path.read_text().splitlines(keepends=True)
+        if not lines:
+            continue
+        column = lines[0].rstrip("\r\n").split(",").index("env_steps")
+        kept = [lines[0]] + [l for l in lines[1:] if int(l.split(",")[column]) <= env_steps]
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text("".join(kept))
+        os.replace(tmp, path)
 
 
 def _progress_bar(total: int, enabled: bool):

@@ -22,9 +22,11 @@ def test_round_trip_restores_every_array(tmp_path):
     rng = np.random.default_rng(0)
     spec, state, replay = trained_state(rng)
     loop = {"env_steps": 200, "numpy_rng": rng.bit_generator.state}
-    path = checkpoint.save(tmp_path / "c.safetensors", state, replay, loop)
+    arrays = {"actions": rng.standard_normal((7, 1)).astype(np.float32)}
+    path = checkpoint.save(tmp_path / "c.safetensors", state, replay, loop, arrays)
     template = td3.init(spec, jax.random.PRNGKey(99))
-    restored, restored_replay, restored_loop = checkpoint.load(path, template, 300)
+    restored, restored_replay, restored_loop, restored_arrays = checkpoint.load(path, template, 300)
+    np.testing.assert_array_equal(restored_arrays["actions"], arrays["actions"])
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         assert np.asarray(a).dtype == np.asarray(b).dtype

@@ -1,0 +1,156 @@
+"""Time to solve, stability and the ablation of the paper's three improvements on BipedalWalker-v3.
+
+    python benchmarks/learning.py run --variants walker --seeds 0 1 2 3 4 --jobs 2
+    python benchmarks/learning.py run --variants walker-baseline fall-only terminal-only noise-only --seeds 0
+    python benchmarks/learning.py run --runs walker:1 walker-baseline:0 --jobs 2   # explicit pairs, in order
+    python benchmarks/learning.py report            # table (markdown) and benchmarks/learning.png
+
+`run` trains each (variant, seed) with `td3walker train` into runs/learning/VARIANT-seedN (an
+existing finished run is kept), two at a time with --jobs 2, and copies each run's CSVs to
+benchmarks/learning-runs/ so the report can be rebuilt from the repository alone. Every
+variant uses the same budget and evaluation (20 deterministic episodes of the true reward
+every 10k steps):
+
+- walker: the paper's three improvements (preset `walker`)
+- walker-baseline: plain TD3 (preset `walker-baseline`)
+- fall-only / terminal-only / noise-only: the baseline plus one improvement.
+
+`report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
+mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
+(stability); and per variant the median. It plots the evaluation curves overlaid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS = ROOT / "runs" / "learning"
+KEPT = ROOT / "benchmarks" / "learning-runs"
+
+WALKER_NOISE = ["noise.schedule=linear", "noise.sigma=0.2", "noise.sigma_final=0.02", "noise.decay_steps=150000"]
+VARIANTS = {
+    "walker": ("walker", []),
+    "walker-baseline": ("walker-baseline", []),
+    "fall-only": ("walker-baseline", ["env.fall_reward=-1.0"]),
+    "terminal-only": ("walker-baseline", ["env.terminal_on_fall_only=true"]),
+    "noise-only": ("walker-baseline", WALKER_NOISE),
+}
+
+
+def train_one(variant: str, seed: int, steps: int) -> str:
+    run_dir = RUNS / f"{variant}-seed{seed}"
+    if (run_dir / "policy.safetensors").exists():
+        keep(run_dir)
+        return f"{run_dir.name}: kept"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)  # an unfinished run from before: start it again
+    preset, overrides = VARIANTS[variant]
+    cmd = ["td3walker", "train", "--preset", preset, "--seed", str(seed), "--steps", str(steps),
+           "--run-dir", str(run_dir), "--quiet"]
+    for item in overrides + ["training.eval_episodes=20", "training.eval_every=10000"]:
+        cmd += ["--set", item]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    keep(run_dir)
+    return f"{run_dir.name}: exit {out.returncode}\n{out.stdout}{out.stderr[-2000:]}"
+
+
+def keep(run_dir: Path) -> None:
+    dest = KEPT / run_dir.name
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("config.toml", "episodes.csv", "evaluations.csv"):
+        if (run_dir / name).exists():
+            shutil.copy2(run_dir / name, dest / name)
+
+
+def summarise(run_dir: Path) -> dict:
+    sys.path.insert(0, str(ROOT))
+    from td3walker.logs import read_csv
+
+    evals = read_csv(run_dir / "evaluations.csv")
+    episodes = read_csv(run_dir / "episodes.csv")
+    solved = next((row for row in evals if row["mean"] >= 300), None)
+    after = [row["mean"] >= 300 for row in evals if solved and row["env_steps"] > solved["env_steps"]]
+    return {
+        "run": run_dir.name,
+        "steps_to_300": int(solved["env_steps"]) if solved else None,
+        "episodes_to_300": int(solved["episodes"]) if solved else None,
+        "seconds_to_300": solved["wall_seconds"] if solved else None,
+        "best": max(row["mean"] for row in evals),
+        "final": evals[-1]["mean"],
+        "final_steps": int(evals[-1]["env_steps"]),
+        "stable_share": sum(after) / len(after) if after else None,
+        "episodes": len(episodes),
+    }
+
+
+def fmt(value, pattern="{:.0f}"):
+    return "-" if value is None else pattern.format(value)
+
+
+def report(out_png: Path) -> None:
+    sys.path.insert(0, str(ROOT))
+    from td3walker.plots import plot_runs
+
+    dirs = sorted(d for d in KEPT.iterdir() if (d / "evaluations.csv").exists())
+    rows = [summarise(d) for d in dirs]
+    print("| run | steps to 300 | episodes to 300 | wall s to 300 | best eval | final eval (steps) | "
+          "evals >= 300 after first |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['run']} | {fmt(r['steps_to_300'])} | {fmt(r['episodes_to_300'])} | {fmt(r['seconds_to_300'])} | "
+              f"{r['best']:.1f} | {r['final']:.1f} ({r['final_steps']}) | {fmt(r['stable_share'], '{:.0%}')} |")
+    print()
+    print("| variant | runs | solved | median steps to 300 | range | median episodes | median wall s | "
+          "median best | median final |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for variant in VARIANTS:
+        group = [r for r in rows if r["run"].rsplit("-seed", 1)[0] == variant]
+        if not group:
+            continue
+        solved = [r for r in group if r["steps_to_300"] is not None]
+        med = lambda key: statistics.median(r[key] for r in solved) if solved else None  # noqa: E731
+        steps = [r["steps_to_300"] for r in solved]
+        span = f"{min(steps)}-{max(steps)}" if steps else "-"
+        print(f"| {variant} | {len(group)} | {len(solved)} | {fmt(med('steps_to_300'))} | {span} | "
+              f"{fmt(med('episodes_to_300'))} | {fmt(med('seconds_to_300'))} | "
+              f"{statistics.median(r['best'] for r in group):.1f} | {statistics.median(r['final'] for r in group):.1f} |")
+    plot_runs(dirs, out_png, x_axis="env_steps", window=50, title="BipedalWalker-v3: td3walker variants")
+    print(f"\nplot: {out_png.relative_to(ROOT)}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run")
+    run.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    run.add_argument("--seeds", nargs="+", type=int, default=[0])
+    run.add_argument("--steps", type=int, default=300_000)
+    run.add_argument("--jobs", type=int, default=1)
+    run.add_argument("--runs", nargs="+", metavar="VARIANT:SEED",
+                     help="explicit (variant, seed) pairs in this order, instead of --variants x --seeds")
+    rep = sub.add_parser("report")
+    rep.add_argument("--out", default=str(ROOT / "benchmarks" / "learning.png"))
+    args = parser.parse_args()
+    if args.command == "run":
+        jobs = [(v, s) for s in args.seeds for v in args.variants]
+        if args.runs:
+            jobs = [(item.split(":")[0], int(item.split(":")[1])) for item in args.runs]
+            unknown = [v for v, _ in jobs if v not in VARIANTS]
+            if unknown:
+                parser.error(f"unknown variant(s) {', '.join(unknown)} (known: {', '.join(VARIANTS)})")
+        with ThreadPoolExecutor(args.jobs) as pool:
+            for message in pool.map(lambda job: train_one(*job, args.steps), jobs):
+                print(message, flush=True)
+    else:
+        report(Path(args.out))
+
+
+if __name__ == "__main__":
+    main()

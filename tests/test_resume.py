@@ -1,0 +1,94 @@
+"""Interrupt a run, resume it, and get exactly the uninterrupted run's state."""
+
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+import td3walker
+from td3walker import TD3Config, checkpoint
+from td3walker.cli import main
+from td3walker.errors import CheckpointError
+
+
+def config():
+    return TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"},
+        "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 10_000},
+        "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9},
+        "training": {"total_steps": 5000, "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 0,
+                     "chunk_size": 50},
+    })
+
+
+def read_checkpoint(run_dir):
+    from safetensors.numpy import load_file
+    from safetensors import safe_open
+    import json
+
+    path = run_dir / checkpoint.CHECKPOINT_NAME
+    with safe_open(str(path), framework="numpy") as f:
+        loop = json.loads(f.metadata()["td3walker"])["loop"]
+    return load_file(str(path)), loop
+
+
+def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
+    straight = td3walker.train(config(), tmp_path / "straight", tensorboard=False)
+    assert not straight.interrupted
+
+    config_file = tmp_path / "config.toml"
+    config_file.write_text(config().to_toml())
+    run_dir = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "td3walker.cli", "train", "--config", str(config_file),
+                             "--run-dir", str(run_dir), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    episodes = run_dir / "episodes.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not episodes.exists() or len(episodes.read_text().splitlines()) < 6):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (out, err)
+    _, loop = read_checkpoint(run_dir)
+    assert 500 < loop["env_steps"] < 5000  # stopped while learning
+
+    assert main(["train", "--resume", str(run_dir), "--quiet"]) == 0
+
+    a, loop_a = read_checkpoint(tmp_path / "straight")
+    b, loop_b = read_checkpoint(run_dir)
+    assert sorted(a) == sorted(b)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    for key in loop_a:
+        if key != "wall_seconds":
+            assert loop_a[key] == loop_b[key], key
+    # the logs were appended, not overwritten: same episodes and evaluations as the straight run
+    strip = lambda text: [line.rsplit(",", 1)[0] for line in text.splitlines()]  # noqa: E731  drop wall time
+    assert strip((run_dir / "episodes.csv").read_text()) == strip((tmp_path / "straight" / "episodes.csv").read_text())
+    assert [l.split(",")[:3] for l in (run_dir / "evaluations.csv").read_text().splitlines()] == \
+        [l.split(",")[:3] for l in (tmp_path / "straight" / "evaluations.csv").read_text().splitlines()]
+
+
+def test_resume_can_extend_the_budget(tmp_path):
+    short = config().override("training.total_steps", 1000).override("training.eval_every", 0)
+    td3walker.train(short, tmp_path / "run", tensorboard=False)
+    result = td3walker.resume(tmp_path / "run", total_steps=1500, tensorboard=False)
+    assert result.env_steps == 1500 and result.updates == 1000
+
+
+def test_resume_bad_input(tmp_path, capsys):
+    with pytest.raises(CheckpointError, match="not a run directory"):
+        td3walker.resume(tmp_path)
+    short = config().override("training.total_steps", 600).override("training.eval_every", 0)
+    td3walker.train(short, tmp_path / "run", tensorboard=False)
+    ckpt = tmp_path / "run" / checkpoint.CHECKPOINT_NAME
+    good = ckpt.read_bytes()
+    ckpt.write_bytes(good[: len(good) // 3])
+    assert main(["train", "--resume", str(tmp_path / "run")]) == 2
+    assert "corrupt or truncated checkpoint" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path / "run"), "--seed", "3"]) == 2
+    assert "drop --seed" in capsys.readouterr().err

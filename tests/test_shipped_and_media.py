@@ -1,0 +1,82 @@
+"""Shipped policies, the demo's video, and learning-curve plots."""
+
+import numpy as np
+import pytest
+
+import td3walker
+from td3walker.api import SHIPPED_POLICIES, shipped_policy_path
+from td3walker.cli import main
+from td3walker.errors import PolicyFileError, TD3WalkerError
+from td3walker.plots import moving_average, plot_runs
+
+
+def test_shipped_v3_policy_loads_by_env_id_and_walks():
+    policy = td3walker.load_policy("BipedalWalker-v3")
+    assert policy.env_id == "BipedalWalker-v3" and policy.obs_dim == 24 and policy.act_dim == 4
+    result = td3walker.evaluate("BipedalWalker-v3", episodes=1, seed=7)
+    assert result.mean > 200, f"shipped v3 policy scored {result.mean:.1f}"
+
+
+def test_unknown_env_id_has_no_shipped_policy():
+    with pytest.raises(PolicyFileError, match="policy not found"):
+        td3walker.load_policy("Pendulum-v1")
+    assert set(SHIPPED_POLICIES) == {"BipedalWalker-v3", "BipedalWalkerHardcore-v3"}
+
+
+def test_demo_writes_a_video(tmp_path, capsys):
+    out = tmp_path / "demo.mp4"
+    assert main(["demo", "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000
+    text = capsys.readouterr().out
+    assert "return" in text and str(out) in text
+
+
+def test_evaluate_video_gif_and_bad_video_names(tmp_path):
+    policy = td3walker.load_policy(shipped_policy_path("BipedalWalker-v3"))
+    # random weights: the walker falls within a few dozen steps, so the video is short
+    rng = np.random.default_rng(0)
+    layers = [{"w": rng.standard_normal(l["w"].shape).astype(np.float32), "b": l["b"]} for l in policy.layers]
+    falling = td3walker.Policy(layers, policy.action_low, policy.action_high, {"env_id": "BipedalWalker-v3"})
+    gif = tmp_path / "fall.gif"
+    td3walker.evaluate(falling, episodes=1, video=gif)
+    assert gif.read_bytes()[:3] == b"GIF"
+    with pytest.raises(TD3WalkerError, match="must end in .mp4 or .gif"):
+        td3walker.evaluate(falling, episodes=1, video=tmp_path / "x.avi")
+    with pytest.raises(TD3WalkerError, match="does not exist"):
+        td3walker.evaluate(falling, episodes=1, video=tmp_path / "no" / "x.mp4")
+
+
+def test_moving_average():
+    values = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    np.testing.assert_allclose(moving_average(values, 2), [1.0, 1.5, 2.5, 3.5, 4.5])
+    np.testing.assert_allclose(moving_average(values, 10), [1.0, 1.5, 2.0, 2.5, 3.0])
+
+
+def write_run(folder, n=30, seed=0):
+    rng = np.random.default_rng(seed)
+    folder.mkdir()
+    rows = ["episode,env_steps,return,training_return,length,fell,reached_goal,sigma,wall_seconds"]
+    for i in range(1, n + 1):
+        rows.append(f"{i},{i * 100},{rng.normal(i * 5, 10):.2f},0,100,0,0,0.1,{i}")
+    (folder / "episodes.csv").write_text("\n".join(rows) + "\n")
+    (folder / "evaluations.csv").write_text(
+        "env_steps,episodes,mean,std,min,max,fall_rate,goal_rate,mean_length,wall_seconds\n"
+        "1000,10,40,1,39,41,0,0,100,10\n2000,20,90,1,89,91,0,0,100,20\n")
+
+
+def test_plot_overlays_runs(tmp_path, capsys):
+    write_run(tmp_path / "a")
+    write_run(tmp_path / "b", seed=1)
+    out = tmp_path / "curves.png"
+    assert main(["plot", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out), "--window", "5"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 5_000
+    plot_runs([tmp_path / "a"], tmp_path / "steps.png", x_axis="env_steps")
+    assert (tmp_path / "steps.png").exists()
+
+
+def test_plot_bad_input(tmp_path, capsys):
+    assert main(["plot", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    write_run(tmp_path / "a")
+    assert main(["plot", str(tmp_path / "a"), "--out", str(tmp_path / "x.jpg")]) == 2
+    assert "must end in .png" in capsys.readouterr().err
