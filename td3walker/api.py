@@ -4,26 +4,34 @@ from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from td3walker.config import TD3Config
 from td3walker.errors import PolicyFileError
 from td3walker.evaluate import EvalResult, evaluate_policy
-from td3walker.policy import Policy, load_policy_file
-from td3walker.train import BEST_NAME, POLICY_NAME, RunResult
-from td3walker.train import resume as _resume
-from td3walker.train import train as _train
+from td3walker.policy import BEST_NAME, POLICY_NAME, Policy, load_policy_file
+
+if TYPE_CHECKING:
+    from td3walker.train import RunResult
+
+# td3walker.train (and with it JAX) is imported only to train: acting, evaluating and the
+# demo need numpy and gymnasium alone.
 
 
 def train(config: TD3Config | None = None, run_dir: str | Path | None = None, progress: bool = False,
           tensorboard: bool = True) -> RunResult:
     """Train on ``config`` (default: the ``walker`` preset)."""
-    return _train(config or TD3Config.preset("walker"), run_dir, progress, tensorboard)
+    from td3walker.train import train as train_loop
+
+    return train_loop(config or TD3Config.preset("walker"), run_dir, progress, tensorboard)
 
 
 def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool = False,
            tensorboard: bool = True) -> RunResult:
     """Continue a run from its last checkpoint; ``total_steps`` may extend its budget."""
-    return _resume(run_dir, total_steps, progress, tensorboard)
+    from td3walker.train import resume as resume_loop
+
+    return resume_loop(run_dir, total_steps, progress, tensorboard)
 
 
 SHIPPED_POLICIES = {

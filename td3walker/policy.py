@@ -18,6 +18,8 @@ import numpy as np
 from td3walker.errors import PolicyFileError
 
 FORMAT = "td3walker-policy-1"
+POLICY_NAME = "policy.safetensors"  # a run directory's final policy
+BEST_NAME = "best.safetensors"  # and its best by evaluation
 METADATA_KEY = "td3walker"
 
 

@@ -32,11 +32,9 @@ from td3walker.errors import CheckpointError, TD3WalkerError
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
-from td3walker.policy import Policy
+from td3walker.policy import BEST_NAME, POLICY_NAME, Policy
 
 CONFIG_NAME = "config.toml"
-POLICY_NAME = "policy.safetensors"
-BEST_NAME = "best.safetensors"
 
 
 @dataclass
@@ -191,7 +189,7 @@ class _Loop:
         else:
             self.env.unwrapped.np_random.bit_generator.state = reset["rng_state"]
             self.reset_env()
-        for action in arrays.get("episode_actions", np.zeros((0, self.spec.act_dim), np.float32)):
+        for action in arrays["episode_actions"]:
             self.obs, *_ = self.env.step(action)
             self.episode_actions.append(action)
         truncate_logs(self.run_dir, self.env_steps)
@@ -247,7 +245,7 @@ class _Loop:
     # -- the loop -------------------------------------------------------------------------
     def run(self) -> RunResult:
         t = self.config.training
-        bar = _progress_bar(t.total_steps, self.progress)
+        bar = _progress_bar(t.total_steps, self.env_steps, self.progress)
         interrupted = False
         try:
             with _StopFlag() as stop:
@@ -392,7 +390,7 @@ def truncate_logs(run_dir: Path, env_steps: int) -> None:
         os.replace(tmp, path)
 
 
-def _progress_bar(total: int, enabled: bool):
+def _progress_bar(total: int, done: int, enabled: bool):
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="step", disable=not enabled, dynamic_ncols=True, smoothing=0.05)
+    return tqdm(total=total, initial=done, unit="step", disable=not enabled, dynamic_ncols=True, smoothing=0.05)
