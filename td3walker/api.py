@@ -12,16 +12,16 @@ from td3walker.evaluate import EvalResult, evaluate_policy
 from td3walker.policy import BEST_NAME, POLICY_NAME, Policy, load_policy_file
 
 if TYPE_CHECKING:
-    from td3walker.train import RunResult
+    from td3walker.loop import RunResult
 
-# td3walker.train (and with it JAX) is imported only to train: acting, evaluating and the
+# td3walker.loop (and with it JAX) is imported only to train: acting, evaluating and the
 # demo need numpy and gymnasium alone.
 
 
 def train(config: TD3Config | None = None, run_dir: str | Path | None = None, progress: bool = False,
           tensorboard: bool = True) -> RunResult:
     """Train on ``config`` (default: the ``walker`` preset)."""
-    from td3walker.train import train as train_loop
+    from td3walker.loop import train as train_loop
 
     return train_loop(config or TD3Config.preset("walker"), run_dir, progress, tensorboard)
 
@@ -29,7 +29,7 @@ def train(config: TD3Config | None = None, run_dir: str | Path | None = None, pr
 def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool = False,
            tensorboard: bool = True) -> RunResult:
     """Continue a run from its last checkpoint; ``total_steps`` may extend its budget."""
-    from td3walker.train import resume as resume_loop
+    from td3walker.loop import resume as resume_loop
 
     return resume_loop(run_dir, total_steps, progress, tensorboard)
 

@@ -6,7 +6,7 @@ import pytest
 import td3walker
 from td3walker import TD3Config
 from td3walker.logs import read_csv
-from td3walker.train import updates_due
+from td3walker.loop import updates_due
 
 
 def pendulum_config(**training):
