@@ -122,7 +122,7 @@ def report(out_png: Path) -> None:
               f"{fmt(med('episodes_to_300'))} | {fmt(med('seconds_to_300'))} | "
               f"{statistics.median(r['best'] for r in group):.1f} | {statistics.median(r['final'] for r in group):.1f} |")
     plot_runs(dirs, out_png, x_axis="env_steps", window=50, title="BipedalWalker-v3: td3walker variants")
-    print(f"\nplot: {out_png.relative_to(ROOT)}")
+    print(f"\nplot: {out_png}")
 
 
 def main() -> None:
