@@ -3,7 +3,6 @@
 import subprocess
 import sys
 
-import td3walker
 
 
 def test_public_api_names_are_callables_after_training_imports():

@@ -1,12 +1,10 @@
 """The command line: a walker smoke run, evaluate, presets, Ctrl-C and every bad-input case."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
