@@ -76,10 +76,8 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
             raise CheckpointError(f"{path}: '{name}' is missing or has the wrong shape for this config")
         restored.append(jnp.asarray(tensors[name], dtype=leaf.dtype))
     state = jax.tree_util.tree_unflatten(treedef, restored)
-    empty = replay_lib.to_numpy(replay_lib.empty(capacity, *_replay_dims(template)))
     arrays = {}
-    for name, blank in empty.items():
-        blank = np.array(blank)  # writable
+    for name, blank in replay_lib.empty_numpy(capacity, *_replay_dims(template)).items():
         stored = tensors.get(f"replay.{name}")
         if stored is None or stored.shape[1:] != blank.shape[1:]:
             raise CheckpointError(f"{path}: replay '{name}' is missing or has the wrong shape")

@@ -61,9 +61,6 @@ class EvalResult:
                 "std": self.std, "min": self.min, "max": self.max, "fall_rate": self.fall_rate,
                 "goal_rate": self.goal_rate, "mean_length": self.mean_length}
 
-    def to_dict(self) -> dict:
-        return dict(self.summary(), returns=list(self.returns), lengths=list(self.lengths))
-
 
 def check_policy_fits(policy, env, env_id: str) -> None:
     obs_dim, act_dim, _, _ = env_sizes(env)

@@ -32,10 +32,16 @@ class Batch(NamedTuple):
     terminal: jax.Array
 
 
+def empty_numpy(capacity: int, obs_dim: int, act_dim: int) -> dict[str, np.ndarray]:
+    """An empty store as writable numpy arrays (what ``from_numpy`` takes)."""
+    z = lambda *shape: np.zeros(shape, np.float32)  # noqa: E731
+    return {"obs": z(capacity, obs_dim), "action": z(capacity, act_dim), "reward": z(capacity),
+            "next_obs": z(capacity, obs_dim), "terminal": z(capacity),
+            "position": np.zeros((), np.int32), "size": np.zeros((), np.int32)}
+
+
 def empty(capacity: int, obs_dim: int, act_dim: int) -> Replay:
-    z = lambda *shape: jnp.zeros(shape, jnp.float32)  # noqa: E731
-    return Replay(z(capacity, obs_dim), z(capacity, act_dim), z(capacity), z(capacity, obs_dim),
-                  z(capacity), jnp.int32(0), jnp.int32(0))
+    return from_numpy(empty_numpy(capacity, obs_dim, act_dim))
 
 
 def add(replay: Replay, chunk: Batch, count: jax.Array) -> Replay:
