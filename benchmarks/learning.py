@@ -5,8 +5,8 @@
     python benchmarks/learning.py run --runs walker:1 walker-baseline:0 --jobs 2   # explicit pairs, in order
     python benchmarks/learning.py report            # table (markdown) and benchmarks/learning.png
 
-`run` trains each (variant, seed) with `td3walker train` into runs/learning/VARIANT-seedN (an
-existing finished run is kept), two at a time with --jobs 2, and copies each run's CSVs to
+`run` trains each (variant, seed) with `td3walker train` into runs/learning/VARIANT-seedN (a
+finished run is kept, an interrupted one is resumed from its checkpoint), two at a time with --jobs 2, and copies each run's CSVs to
 benchmarks/learning-runs/ so the report can be rebuilt from the repository alone. Every
 variant uses the same budget and evaluation (20 deterministic episodes of the true reward
 every 10k steps):
@@ -46,19 +46,34 @@ VARIANTS = {
 
 def train_one(variant: str, seed: int, steps: int) -> str:
     run_dir = RUNS / f"{variant}-seed{seed}"
-    if (run_dir / "policy.safetensors").exists():
+    if finished_steps(run_dir) >= steps:
         keep(run_dir)
         return f"{run_dir.name}: kept"
-    if run_dir.exists():
-        shutil.rmtree(run_dir)  # an unfinished run from before: start it again
-    preset, overrides = VARIANTS[variant]
-    cmd = ["td3walker", "train", "--preset", preset, "--seed", str(seed), "--steps", str(steps),
-           "--run-dir", str(run_dir), "--quiet"]
-    for item in overrides + ["training.eval_episodes=20", "training.eval_every=10000"]:
-        cmd += ["--set", item]
+    if (run_dir / "checkpoint.safetensors").exists():  # an interrupted run: continue it exactly
+        cmd = ["td3walker", "train", "--resume", str(run_dir), "--steps", str(steps), "--quiet"]
+    else:
+        if run_dir.exists():
+            shutil.rmtree(run_dir)  # started but never checkpointed: start it again
+        preset, overrides = VARIANTS[variant]
+        cmd = ["td3walker", "train", "--preset", preset, "--seed", str(seed), "--steps", str(steps),
+               "--run-dir", str(run_dir), "--quiet"]
+        for item in overrides + ["training.eval_episodes=20", "training.eval_every=10000"]:
+            cmd += ["--set", item]
     out = subprocess.run(cmd, capture_output=True, text=True)
     keep(run_dir)
     return f"{run_dir.name}: exit {out.returncode}\n{out.stdout}{out.stderr[-2000:]}"
+
+
+def finished_steps(run_dir: Path) -> int:
+    """Env steps of the run's last evaluation (a run ends with one), 0 if none."""
+    path = run_dir / "evaluations.csv"
+    if not path.exists():
+        return 0
+    sys.path.insert(0, str(ROOT))
+    from td3walker.logs import read_csv
+
+    rows = read_csv(path)
+    return int(rows[-1]["env_steps"]) if rows else 0
 
 
 def keep(run_dir: Path) -> None:

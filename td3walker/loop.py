@@ -32,7 +32,7 @@ from td3walker.errors import CheckpointError, TD3WalkerError
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
-from td3walker.policy import BEST_NAME, POLICY_NAME, Policy
+from td3walker.policy import BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy
 
 CONFIG_NAME = "config.toml"
 
@@ -333,6 +333,9 @@ class _Loop:
                                 "fall_rate": result.fall_rate, "goal_rate": result.goal_rate,
                                 "mean_length": result.mean_length,
                                 "wall_seconds": time.perf_counter() - self.wall_start})
+        # every evaluated policy is kept, so that the best can be chosen later on more episodes
+        policy.save(self.run_dir / EVAL_POLICIES / f"step-{self.env_steps}.safetensors",
+                    eval_score=result.mean, eval_episodes=result.episodes)
         if self.best_eval is None or result.mean > self.best_eval:
             self.best_eval = result.mean
             policy.save(self.run_dir / BEST_NAME, eval_score=result.mean, eval_episodes=result.episodes)

@@ -20,6 +20,7 @@ from td3walker.errors import PolicyFileError
 FORMAT = "td3walker-policy-1"
 POLICY_NAME = "policy.safetensors"  # a run directory's final policy
 BEST_NAME = "best.safetensors"  # and its best by evaluation
+EVAL_POLICIES = "eval-policies"  # and every evaluated policy, as eval-policies/step-N.safetensors
 METADATA_KEY = "td3walker"
 
 
@@ -72,6 +73,7 @@ class Policy:
         from safetensors.numpy import save_file
 
         path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
         meta = dict(self.metadata, **metadata, format=FORMAT, obs_dim=self.obs_dim, act_dim=self.act_dim,
                     hidden_sizes=[l["w"].shape[1] for l in self.layers[:-1]],
                     action_low=self.action_low.tolist(), action_high=self.action_high.tolist())

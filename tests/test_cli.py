@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+import td3walker
 from td3walker.cli import main
 from td3walker.logs import read_csv
 
@@ -34,6 +35,10 @@ def test_train_smoke_writes_every_file(walker_run):
                                 "wall_seconds"}
     evals = read_csv(walker_run / "evaluations.csv")
     assert evals[-1]["env_steps"] == 3000  # final evaluation
+    snapshots = sorted((walker_run / "eval-policies").glob("step-*.safetensors"), key=lambda p: int(p.stem[5:]))
+    assert [p.name for p in snapshots] == [f"step-{int(row['env_steps'])}.safetensors" for row in evals]
+    last = td3walker.load_policy(snapshots[-1])
+    assert last.metadata["eval_score"] == pytest.approx(evals[-1]["mean"], rel=1e-5)
     assert "fall_reward = -1.0" in (walker_run / "config.toml").read_text()
 
 
