@@ -14,6 +14,8 @@ every 10k steps):
 - walker: the paper's three improvements (preset `walker`)
 - walker-baseline: plain TD3 (preset `walker-baseline`)
 - fall-only / terminal-only / noise-only: the baseline plus one improvement.
+- walker-actor-lr-3e-4 / walker-fall-10: `walker` with the actor's learning rate at 3e-4
+  (reference TD3) or a fall reward of -10: candidate fixes for the reward cliff.
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -41,6 +43,9 @@ VARIANTS = {
     "fall-only": ("walker-baseline", ["env.fall_reward=-1.0"]),
     "terminal-only": ("walker-baseline", ["env.terminal_on_fall_only=true"]),
     "noise-only": ("walker-baseline", WALKER_NOISE),
+    # candidate fixes for the reward cliff (evaluations that drop after the first >= 300)
+    "walker-actor-lr-3e-4": ("walker", ["algorithm.actor_lr=3e-4"]),
+    "walker-fall-10": ("walker", ["env.fall_reward=-10.0"]),
 }
 
 
@@ -91,7 +96,8 @@ def summarise(run_dir: Path) -> dict:
     evals = read_csv(run_dir / "evaluations.csv")
     episodes = read_csv(run_dir / "episodes.csv")
     solved = next((row for row in evals if row["mean"] >= 300), None)
-    after = [row["mean"] >= 300 for row in evals if solved and row["env_steps"] > solved["env_steps"]]
+    later = [row for row in evals if solved and row["env_steps"] > solved["env_steps"]]
+    after = [row["mean"] >= 300 for row in later]
     return {
         "run": run_dir.name,
         "steps_to_300": int(solved["env_steps"]) if solved else None,
@@ -101,6 +107,7 @@ def summarise(run_dir: Path) -> dict:
         "final": evals[-1]["mean"],
         "final_steps": int(evals[-1]["env_steps"]),
         "stable_share": sum(after) / len(after) if after else None,
+        "worst_after": min(row["mean"] for row in later) if later else None,
         "episodes": len(episodes),
     }
 
@@ -116,15 +123,15 @@ def report(out_png: Path) -> None:
     dirs = sorted(d for d in KEPT.iterdir() if (d / "evaluations.csv").exists())
     rows = [summarise(d) for d in dirs]
     print("| run | steps to 300 | episodes to 300 | wall s to 300 | best eval | final eval (steps) | "
-          "evals >= 300 after first |")
-    print("|---|---|---|---|---|---|---|")
+          "evals >= 300 after first | worst eval after first |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['run']} | {fmt(r['steps_to_300'])} | {fmt(r['episodes_to_300'])} | {fmt(r['seconds_to_300'])} | "
-              f"{r['best']:.1f} | {r['final']:.1f} ({r['final_steps']}) | {fmt(r['stable_share'], '{:.0%}')} |")
+              f"{r['best']:.1f} | {r['final']:.1f} ({r['final_steps']}) | {fmt(r['stable_share'], '{:.0%}')} | {fmt(r['worst_after'], '{:.1f}')} |")
     print()
     print("| variant | runs | solved | median steps to 300 | range | median episodes | median wall s | "
-          "median best | median final |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "median best | median final | median share >= 300 after first | median worst after first |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for variant in VARIANTS:
         group = [r for r in rows if r["run"].rsplit("-seed", 1)[0] == variant]
         if not group:
@@ -135,7 +142,8 @@ def report(out_png: Path) -> None:
         span = f"{min(steps)}-{max(steps)}" if steps else "-"
         print(f"| {variant} | {len(group)} | {len(solved)} | {fmt(med('steps_to_300'))} | {span} | "
               f"{fmt(med('episodes_to_300'))} | {fmt(med('seconds_to_300'))} | "
-              f"{statistics.median(r['best'] for r in group):.1f} | {statistics.median(r['final'] for r in group):.1f} |")
+              f"{statistics.median(r['best'] for r in group):.1f} | {statistics.median(r['final'] for r in group):.1f} | "
+              f"{fmt(med('stable_share'), '{:.0%}')} | {fmt(med('worst_after'), '{:.1f}')} |")
     plot_runs(dirs, out_png, x_axis="env_steps", window=50, title="BipedalWalker-v3: td3walker variants")
     print(f"\nplot: {out_png}")
 

@@ -2,11 +2,17 @@
 
     python benchmarks/ship_policy.py runs/walker-seed0 --name bipedalwalker-v3 \
         --command "td3walker train --preset walker --seed 0 --run-dir runs/walker-seed0"
+    python benchmarks/ship_policy.py runs/hardcore-seed0 --name bipedalwalkerhardcore-v3 \
+        --command "td3walker train --preset hardcore --seed 0" --select 5
 
-Copies RUN_DIR/best.safetensors to td3walker/policies/NAME.safetensors, re-evaluates it on
-100 fresh deterministic episodes of the true reward (seeds 2,000,000 and up: disjoint from
-the training env's seed and from the evaluations during training, which use 1,000,000 and
-up), plots the run's curve to NAME.png and writes the card NAME.md.
+The shipped policy is RUN_DIR/best.safetensors (the best of the run's evaluations). With
+``--select K``, the K best evaluated policies (RUN_DIR/eval-policies/) are first played again
+on ``--select-episodes`` fresh episodes (seeds 3,000,000 and up) and the best of those is
+shipped: with few episodes per evaluation (hardcore: 10), the single best evaluation is
+mostly luck. The shipped policy is copied to td3walker/policies/NAME.safetensors and
+evaluated on 100 more fresh deterministic episodes of the true reward (seeds 2,000,000 and
+up: disjoint from the training env's seed, from the evaluations during training, which use
+1,000,000 and up, and from the selection). The run's curve goes to NAME.png, the card to NAME.md.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 CARD_SEED = 2_000_000
+SELECT_SEED = 3_000_000
+THRESHOLDS = (250, 280, 300)
 
 
 def machine() -> str:
@@ -37,6 +45,14 @@ def machine() -> str:
     return f"{os.cpu_count()} cores ({cpu}), no GPU, Python {platform.python_version()}"
 
 
+def first_reaching(evals: list[dict], threshold: float) -> str:
+    row = next((row for row in evals if row["mean"] >= threshold), None)
+    if row is None:
+        return "none"
+    return (f"{int(row['env_steps'])} env steps, {int(row['episodes'])} episodes, "
+            f"{row['wall_seconds']:.0f} s ({row['wall_seconds'] / 3600:.2f} h)")
+
+
 def main() -> None:
     import td3walker
     from td3walker.logs import read_csv
@@ -48,21 +64,45 @@ def main() -> None:
     parser.add_argument("--command", required=True, help="the exact training command, for the card")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--note", default="", help="extra paragraph for the card")
+    parser.add_argument("--select", type=int, default=0, metavar="K",
+                        help="re-evaluate the K best evaluated policies and ship the best of them")
+    parser.add_argument("--select-episodes", type=int, default=50)
+    parser.add_argument("--out-dir", type=Path, default=ROOT / "td3walker" / "policies",
+                        help="where the policy, card and curve go (default: the package's policies)")
     args = parser.parse_args()
 
     run = args.run_dir
-    policy = td3walker.load_policy(run / "best.safetensors")
     evals = read_csv(run / "evaluations.csv")
     episodes = read_csv(run / "episodes.csv")
-    best = max(evals, key=lambda row: row["mean"])
+    chosen = run / "best.safetensors"
+    selection = ""
+    if args.select:
+        ranked = sorted(evals, key=lambda row: row["mean"], reverse=True)[:args.select]
+        scores = []
+        for row in ranked:
+            path = run / "eval-policies" / f"step-{int(row['env_steps'])}.safetensors"
+            if not path.exists():
+                parser.error(f"--select: {path} is missing (runs keep every evaluated policy in eval-policies/)")
+            again = td3walker.evaluate(path, episodes=args.select_episodes, seed=SELECT_SEED)
+            scores.append((again.mean, path, row))
+            print(f"{path.name}: {row['mean']:.1f} in training, {again.mean:.1f} +- {again.std:.1f} "
+                  f"on {args.select_episodes} fresh episodes", flush=True)
+        _, chosen, _ = max(scores, key=lambda item: item[0])
+        selection = ("\n- chosen among the run's {k} best evaluations by {n} more episodes each (seeds {s} and up):\n"
+                     .format(k=args.select, n=args.select_episodes, s=SELECT_SEED)
+                     + "\n".join(f"  {row['env_steps']:.0f} steps: {row['mean']:.1f} in training, {mean:.1f} here"
+                                  for mean, _, row in scores))
+    policy = td3walker.load_policy(chosen)
+    at = next(row for row in evals if row["env_steps"] == policy.metadata["steps_trained"])
     result = td3walker.evaluate(policy, policy.env_id, episodes=args.episodes, seed=CARD_SEED)
 
-    folder = ROOT / "td3walker" / "policies"
-    shutil.copy2(run / "best.safetensors", folder / f"{args.name}.safetensors")
+    folder = args.out_dir
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(chosen, folder / f"{args.name}.safetensors")
     plot_runs([run], folder / f"{args.name}.png", labels=[args.name], title=f"{policy.env_id}: training of the shipped policy")
-    solved = next((row for row in evals if row["mean"] >= 300), None)
     last = episodes[-1]
     final = td3walker.load_policy(run / "policy.safetensors").metadata
+    firsts = "\n".join(f"- first evaluation >= {t}: " + first_reaching(evals, t) for t in THRESHOLDS)
     card = f"""# {args.name}: TD3 policy for {policy.env_id}
 
 Deterministic actor (numpy) trained by td3walker. Load it with
@@ -83,12 +123,11 @@ Reproduce: `td3walker evaluate {policy.env_id} --episodes {args.episodes} --seed
 
 - command: `{args.command}`
 - preset `{policy.metadata.get('preset')}`, seed {policy.metadata.get('seed')}, network width {policy.layers[0]['w'].shape[1]}
-- this policy: the best of the run's evaluations ({int(best['episodes'])} episodes into training,
-  {int(best['env_steps'])} env steps, {best['wall_seconds']:.0f} s), scoring {best['mean']:.1f} on that
-  {int(policy.metadata.get('eval_episodes', 0))}-episode evaluation
+- this policy: evaluated during training after {int(at['episodes'])} episodes and {int(at['env_steps'])} env steps
+  ({at['wall_seconds'] / 3600:.2f} h wall), scoring {at['mean']:.1f} on that {int(policy.metadata.get('eval_episodes', 0))}-episode evaluation{selection}
 - whole run: {final['steps_trained']} env steps, {final['episodes_trained']} episodes (the last one ended at
-  {last['wall_seconds']:.0f} s wall)
-- first evaluation >= 300: {f"{int(solved['env_steps'])} env steps, {int(solved['episodes'])} episodes, {solved['wall_seconds']:.0f} s" if solved else "none"}
+  {last['wall_seconds'] / 3600:.2f} h wall)
+{firsts}
 - machine: {machine()}; card written {datetime.date.today()}
 
 {args.note}
