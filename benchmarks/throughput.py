@@ -124,7 +124,7 @@ def update_seconds_and_flops(width: int, n_chunks: int = 20, chunk: int = 64) ->
     data = replay_lib.Batch(rng.standard_normal((chunk, 24), np.float32), rng.uniform(-1, 1, (chunk, 4)).astype(np.float32),
                             rng.standard_normal(chunk).astype(np.float32), rng.standard_normal((chunk, 24), np.float32),
                             np.zeros(chunk, np.float32))
-    learn = td3.make_learn(spec)
+    learn = td3.make_learn(spec, chunk)
     for _ in range(20):  # fill a little, and compile
         state, replay, metrics = learn(state, replay, data, chunk, 0)
     state, replay, metrics = learn(state, replay, data, chunk, chunk)

@@ -143,7 +143,9 @@ class _Loop:
         self.scale = (self.high - self.low) / 2
         self.state = td3.init(self.spec, jax.random.PRNGKey(t.seed))
         self.replay = replay_lib.empty(c.algorithm.replay_size, obs_dim, act_dim)
-        self.learn = td3.make_learn(self.spec)
+        # a chunk of n env steps owes at most ceil(n * updates_per_step) updates
+        self.max_updates = math.ceil(config.training.chunk_size * config.algorithm.updates_per_step)
+        self.learn = td3.make_learn(self.spec, self.max_updates)
         self.rng = np.random.default_rng(t.seed)
         self.tensorboard = tensorboard
         self.logger = None if resuming else RunLogger(run_dir, tensorboard)
@@ -260,6 +262,7 @@ class _Loop:
                     if pending_metrics is not None:
                         self.log_learner(pending_metrics)
                     n_updates = updates_due(self.config, self.env_steps) - self.updates_dispatched
+                    assert 0 <= n_updates <= self.max_updates, (n_updates, self.max_updates)
                     if n_updates and self.learning_start is None:
                         self.learning_start = (time.perf_counter(), before)
                     self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n, n_updates)

@@ -57,10 +57,18 @@ def add(replay: Replay, chunk: Batch, count: jax.Array) -> Replay:
     )
 
 
-def sample(replay: Replay, key: jax.Array, batch_size: int) -> Batch:
-    index = jax.random.randint(key, (batch_size,), 0, replay.size)
+def sample_indices(replay: Replay, key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """Uniform indices into the stored transitions."""
+    return jax.random.randint(key, shape, 0, replay.size)
+
+
+def gather(replay: Replay, index: jax.Array) -> Batch:
     return Batch(replay.obs[index], replay.action[index], replay.reward[index],
                  replay.next_obs[index], replay.terminal[index])
+
+
+def sample(replay: Replay, key: jax.Array, batch_size: int) -> Batch:
+    return gather(replay, sample_indices(replay, key, (batch_size,)))
 
 
 def to_numpy(replay: Replay) -> dict[str, np.ndarray]:

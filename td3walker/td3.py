@@ -124,10 +124,10 @@ def polyak(online: Params, target: Params, tau: float) -> Params:
 
 # -- one update and a chunk of them -----------------------------------------------------
 
-def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, key: jax.Array):
-    """Eqs. (1)-(3): one gradient step of both critics towards the clipped double-Q target."""
+def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array):
+    """Eqs. (1)-(3): one gradient step of both critics towards the clipped double-Q target;
+    ``eps`` is the smoothing noise of eq. (1), drawn by ``smoothing_noise``."""
     _, critic_tx = optimisers(spec)
-    eps = smoothing_noise(spec, key, batch.action.shape)
     next_action = target_actions(spec, state.actor_target, batch.next_obs, eps)
     y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
     (loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
@@ -151,40 +151,47 @@ def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_li
     ), loss
 
 
-def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, key: jax.Array):
-    """One critic update; every ``policy_delay``-th one is followed by the actor and target
-    updates. Returns (state, (critic_loss, actor_loss, q1_mean, did_actor))."""
-    state, c_loss, q_mean = critic_update(spec, state, batch, key)
+def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array):
+    """One critic update (``eps``: its smoothing noise); every ``policy_delay``-th one is
+    followed by the actor and target updates. Returns (state, (critic_loss, actor_loss,
+    q1_mean, did_actor))."""
+    state, c_loss, q_mean = critic_update(spec, state, batch, eps)
     do_actor = state.updates % spec.policy_delay == 0
     state, a_loss = jax.lax.cond(do_actor, lambda s: actor_and_target_update(spec, s, batch),
                                  lambda s: (s, jnp.float32(0.0)), state)
     return state, (c_loss, a_loss, q_mean, do_actor)
 
 
-def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, count: jax.Array):
-    """``count`` updates (a traced number, so no recompile when it changes), each on a fresh
-    uniform batch sampled inside the loop."""
+def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, count: jax.Array, max_count: int):
+    """``count`` updates (a traced number, so no recompile when it changes; at most the static
+    ``max_count``), each on a fresh uniform batch. The random numbers of all ``max_count``
+    updates (batch indices, smoothing noise) are drawn up front in two batched calls: the
+    same distributions as a draw per update, at a fraction of the cost."""
+    key, sample_key, noise_key = jax.random.split(state.key, 3)
+    indices = replay_lib.sample_indices(replay, sample_key, (max_count, spec.batch_size))
+    eps = smoothing_noise(spec, noise_key, (max_count, spec.batch_size, spec.act_dim))
 
-    def body(_, carry):
+    def body(i, carry):
         state, sums = carry
-        key, sample_key, noise_key = jax.random.split(state.key, 3)
-        batch = replay_lib.sample(replay, sample_key, spec.batch_size)
-        state, (c_loss, a_loss, q, did_actor) = update(spec, state._replace(key=key), batch, noise_key)
+        batch = replay_lib.gather(replay, indices[i])
+        state, (c_loss, a_loss, q, did_actor) = update(spec, state, batch, eps[i])
         return state, (sums[0] + c_loss, sums[1] + a_loss, sums[2] + q, sums[3] + did_actor)
 
     zero = jnp.float32(0.0)
-    state, (c_sum, a_sum, q_sum, n_actor) = jax.lax.fori_loop(0, count, body, (state, (zero, zero, zero, zero)))
+    state, (c_sum, a_sum, q_sum, n_actor) = jax.lax.fori_loop(
+        0, jnp.minimum(count, max_count), body, (state._replace(key=key), (zero, zero, zero, zero)))
     n = jnp.maximum(count, 1).astype(jnp.float32)
     return state, Metrics(c_sum / n, a_sum / jnp.maximum(n_actor, 1.0), q_sum / n)
 
 
-def make_learn(spec: TD3Spec):
+def make_learn(spec: TD3Spec, max_updates: int):
     """The jitted step the loop dispatches once a chunk: add ``n_new`` transitions of
-    ``chunk`` to the buffer, then run ``n_updates`` updates. State and buffer are donated."""
+    ``chunk`` to the buffer, then run ``n_updates`` (<= ``max_updates``) updates. State and
+    buffer are donated."""
 
     def learn(state, replay, chunk, n_new, n_updates):
         replay = replay_lib.add(replay, chunk, n_new)
-        state, metrics = run_updates(spec, state, replay, n_updates)
+        state, metrics = run_updates(spec, state, replay, n_updates, max_updates)
         return state, replay, metrics
 
     return jax.jit(learn, donate_argnums=(0, 1))

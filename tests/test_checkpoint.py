@@ -14,7 +14,7 @@ def trained_state(rng, capacity=300, n=200):
                              rng.standard_normal(n).astype(np.float32), rng.standard_normal((n, 3)).astype(np.float32),
                              np.zeros(n, np.float32))
     replay = replay_lib.add(replay_lib.empty(capacity, 3, 1), chunk, n)
-    state, _ = td3.run_updates(spec, state, replay, 5)
+    state, _ = td3.run_updates(spec, state, replay, 5, 8)
     return spec, state, replay
 
 

@@ -171,7 +171,7 @@ def test_update_delays_actor_and_moves_targets_by_exactly_tau(state, rng):
     s = state
     for i in range(1, 7):
         before = s
-        s, (_, _, _, did_actor) = update(s, batch, jax.random.PRNGKey(i))
+        s, (_, _, _, did_actor) = update(s, batch, td3.smoothing_noise(spec, jax.random.PRNGKey(i), batch.action.shape))
         assert int(s.updates) == i
         assert bool(did_actor) == (i % 3 == 0)
         assert int(s.actor_updates) == i // 3
@@ -199,7 +199,7 @@ def test_critic_step_reduces_td_error_on_a_fixed_batch(state, rng):
                        td3.target_actions(spec, state.actor_target, batch.next_obs, eps))
     loss_before, _ = td3.critic_loss(state.critic, batch.obs, batch.action, y)
     # the same batch and smoothing noise each step; a large delay keeps the targets fixed
-    step = jax.jit(lambda s: td3.update(make_spec(policy_delay=1000, critic_lr=1e-2), s, batch, key)[0])
+    step = jax.jit(lambda s: td3.update(make_spec(policy_delay=1000, critic_lr=1e-2), s, batch, eps)[0])
     s = state
     for _ in range(50):
         s = step(s)
@@ -210,9 +210,29 @@ def test_critic_step_reduces_td_error_on_a_fixed_batch(state, rng):
 def test_run_updates_counts_exactly(state, rng):
     spec = make_spec(policy_delay=2)
     replay = filled_replay(rng)
-    s, metrics = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n))(state, replay, 37)
+    s, metrics = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n, 40))(state, replay, 37)
     assert int(s.updates) == 37 and int(s.actor_updates) == 18
     assert np.isfinite(float(metrics.critic_loss))
+
+
+def test_run_updates_is_updates_on_fresh_batches_and_noise(state, rng):
+    """A chunk of updates equals update() applied in turn to the chunk's declared random
+    draws: a fresh uniform batch and fresh smoothing noise for every update."""
+    spec = make_spec(policy_delay=2)
+    replay = filled_replay(rng)
+    got, _ = jax.jit(lambda s, r: td3.run_updates(spec, s, r, 3, 5))(state, replay)
+    _, sample_key, noise_key = jax.random.split(state.key, 3)
+    indices = replay_lib.sample_indices(replay, sample_key, (5, BATCH))
+    eps = td3.smoothing_noise(spec, noise_key, (5, BATCH, ACT))
+    assert len({tuple(np.asarray(row)) for row in indices}) == 5
+    assert int(np.asarray(indices).max()) < int(replay.size)
+    want = state
+    for i in range(3):
+        want, _ = td3.update(spec, want, replay_lib.gather(replay, indices[i]), eps[i])
+    for a, b in zip(jax.tree.leaves(got.critic) + jax.tree.leaves(got.actor_target),
+                    jax.tree.leaves(want.critic) + jax.tree.leaves(want.actor_target)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    assert int(got.updates) == 3 and int(got.actor_updates) == 1
 
 
 def test_twin_critic_is_two_independent_mlps(state, rng):
