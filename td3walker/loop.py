@@ -6,6 +6,9 @@ that are due (``updates_per_step`` per env step after ``learning_starts``). JAX 
 call asynchronously, so the env collects the next chunk while the learner works: the
 exploring actor is at most one chunk of updates old.
 
+Evaluations run in a background thread on a copy of the actor while training goes on;
+one is collected before the next starts, before a checkpoint and at the end.
+
 Ctrl-C and SIGTERM stop the loop at the next chunk boundary; the checkpoint and policy are
 then written like at the end of a run, and ``RunResult.interrupted`` is set.
 """
@@ -17,6 +20,7 @@ import os
 import signal
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -154,6 +158,8 @@ class _Loop:
         self.env_steps = self.episodes = self.learning_episodes = self.updates_dispatched = 0
         self.best_eval: float | None = None
         self.last_eval: EvalResult | None = None
+        self.eval_thread = ThreadPoolExecutor(1, thread_name_prefix="td3walker-eval")
+        self.pending_eval: tuple[Future, Policy, int, int] | None = None  # (result, policy, env steps, episodes)
         self.wall_start = time.perf_counter()
         self.learning_start: tuple[float, int] | None = None  # (clock, env steps) at the first update
         self.paused_seconds = 0.0  # evaluation and checkpoint time after learning started
@@ -270,7 +276,7 @@ class _Loop:
                     pending_metrics = metrics if n_updates else None
                     paused = time.perf_counter()
                     if t.eval_every and self.env_steps % t.eval_every == 0:
-                        self.evaluate()
+                        self.start_evaluation()
                     if t.checkpoint_every and self.env_steps // t.checkpoint_every > before // t.checkpoint_every:
                         self.save_checkpoint()
                     if self.learning_start is not None:
@@ -280,9 +286,11 @@ class _Loop:
                 interrupted = stop.signal is not None
                 speed = self.learning_speed()
                 if t.eval_every and not interrupted and self.env_steps % t.eval_every:
-                    self.evaluate()  # a final score for the final policy
+                    self.start_evaluation()  # a final score for the final policy
+                self.finish_evaluation()
         except BaseException:
             try:  # nothing trained is lost to a crash or a second Ctrl-C
+                self.drop_evaluation()
                 self.save_all(final=False)
                 print(f"td3walker: training stopped by an error; checkpoint and policy saved in {self.run_dir}")
             except Exception as exc:  # the state itself may be what broke
@@ -326,22 +334,41 @@ class _Loop:
                                              "losses/actor": float(metrics.actor_loss),
                                              "losses/q1_mean": float(metrics.q_mean)})
 
-    def evaluate(self) -> None:
+    def start_evaluation(self) -> None:
+        """Evaluate the current actor in the background (after collecting the previous result)."""
+        self.finish_evaluation()
         t = self.config.training
         policy = self.policy()
-        result = run_episodes(policy, self.config.env.id, t.eval_episodes, EVAL_SEED_OFFSET + 1000 * t.seed)
+        result = self.eval_thread.submit(run_episodes, policy, self.config.env.id, t.eval_episodes,
+                                         EVAL_SEED_OFFSET + 1000 * t.seed)
+        self.pending_eval = (result, policy, self.env_steps, self.episodes)
+
+    def finish_evaluation(self) -> None:
+        """Wait for the evaluation in flight, if any, then log it and keep its policy."""
+        if self.pending_eval is None:
+            return
+        future, policy, env_steps, episodes = self.pending_eval
+        result = future.result()
+        self.pending_eval = None
         self.last_eval = result
-        self.logger.evaluation({"env_steps": self.env_steps, "episodes": self.episodes, "mean": result.mean,
+        self.logger.evaluation({"env_steps": env_steps, "episodes": episodes, "mean": result.mean,
                                 "std": result.std, "min": result.min, "max": result.max,
                                 "fall_rate": result.fall_rate, "goal_rate": result.goal_rate,
                                 "mean_length": result.mean_length,
                                 "wall_seconds": time.perf_counter() - self.wall_start})
         # every evaluated policy is kept, so that the best can be chosen later on more episodes
-        policy.save(self.run_dir / EVAL_POLICIES / f"step-{self.env_steps}.safetensors",
+        policy.save(self.run_dir / EVAL_POLICIES / f"step-{env_steps}.safetensors",
                     eval_score=result.mean, eval_episodes=result.episodes)
         if self.best_eval is None or result.mean > self.best_eval:
             self.best_eval = result.mean
             policy.save(self.run_dir / BEST_NAME, eval_score=result.mean, eval_episodes=result.episodes)
+
+    def drop_evaluation(self) -> None:
+        """After an error: keep the evaluation in flight if it finished well, else forget it."""
+        try:
+            self.finish_evaluation()
+        except Exception:
+            self.pending_eval = None
 
     def postfix(self) -> str:
         parts = []
@@ -366,6 +393,7 @@ class _Loop:
         return arrays
 
     def save_checkpoint(self) -> None:
+        self.finish_evaluation()  # its result (best score) belongs to the state being saved
         checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, self.loop_state(),
                         self.loop_arrays())
 
@@ -375,6 +403,7 @@ class _Loop:
             self.policy().save(self.run_dir / POLICY_NAME)
         finally:
             if final:
+                self.eval_thread.shutdown()
                 self.logger.close()
                 self.env.close()
 

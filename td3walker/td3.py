@@ -198,5 +198,6 @@ def make_learn(spec: TD3Spec, max_updates: int):
 
 
 def actor_numpy(state: LearnerState) -> list[dict[str, np.ndarray]]:
-    """The online actor as numpy arrays (waits for pending updates to finish)."""
-    return [{"w": np.asarray(layer["w"]), "b": np.asarray(layer["b"])} for layer in state.actor]
+    """The online actor as numpy arrays of its own (waits for pending updates to finish; a
+    copy, because the learner's buffers are donated to the next update)."""
+    return [{"w": np.array(layer["w"]), "b": np.array(layer["b"])} for layer in state.actor]
