@@ -19,7 +19,7 @@ every 10k steps):
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
-(stability); and per variant the median. It plots the evaluation curves overlaid.
+and the worst evaluation after it (stability: the "reward cliff"); and per variant the median. It plots the evaluation curves overlaid.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ VARIANTS = {
 
 def train_one(variant: str, seed: int, steps: int) -> str:
     run_dir = RUNS / f"{variant}-seed{seed}"
-    if finished_steps(run_dir) >= steps:
+    if finished_steps(run_dir) >= steps and (run_dir / "policy.safetensors").exists():
         keep(run_dir)
         return f"{run_dir.name}: kept"
     if (run_dir / "checkpoint.safetensors").exists():  # an interrupted run: continue it exactly

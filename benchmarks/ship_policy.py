@@ -71,6 +71,8 @@ def main() -> None:
                         help="where the policy, card and curve go (default: the package's policies)")
     args = parser.parse_args()
 
+    if args.select < 0 or args.select_episodes < 1 or args.episodes < 1:
+        parser.error("--select must be >= 0, --select-episodes and --episodes >= 1")
     run = args.run_dir
     evals = read_csv(run / "evaluations.csv")
     episodes = read_csv(run / "episodes.csv")
@@ -93,7 +95,9 @@ def main() -> None:
                      + "\n".join(f"  {row['env_steps']:.0f} steps: {row['mean']:.1f} in training, {mean:.1f} here"
                                   for mean, _, row in scores))
     policy = td3walker.load_policy(chosen)
-    at = next(row for row in evals if row["env_steps"] == policy.metadata["steps_trained"])
+    at = next((row for row in evals if row["env_steps"] == policy.metadata.get("steps_trained")), None)
+    if at is None:
+        parser.error(f"{chosen}: its step ({policy.metadata.get('steps_trained')}) is not in {run / 'evaluations.csv'}")
     result = td3walker.evaluate(policy, policy.env_id, episodes=args.episodes, seed=CARD_SEED)
 
     folder = args.out_dir

@@ -52,7 +52,8 @@ class RunResult:
     best_eval: float | None
     last_eval: EvalResult | None
     interrupted: bool
-    # env steps/s once learning started, without the time spent evaluating and checkpointing
+    # env steps/s once learning started, without the time spent checkpointing or waiting for
+    # an evaluation (evaluations run beside training, in a thread)
     learning_steps_per_second: float | None = None
 
     @property
@@ -162,7 +163,7 @@ class _Loop:
         self.pending_eval: tuple[Future, Policy, int, int] | None = None  # (result, policy, env steps, episodes)
         self.wall_start = time.perf_counter()
         self.learning_start: tuple[float, int] | None = None  # (clock, env steps) at the first update
-        self.paused_seconds = 0.0  # evaluation and checkpoint time after learning started
+        self.paused_seconds = 0.0  # time spent checkpointing or waiting for an evaluation, after learning started
         self.ep_return = self.ep_training_return = 0.0
         self.ep_length = 0
         self.last_return: float | None = None
@@ -268,7 +269,9 @@ class _Loop:
                     if pending_metrics is not None:
                         self.log_learner(pending_metrics)
                     n_updates = updates_due(self.config, self.env_steps) - self.updates_dispatched
-                    assert 0 <= n_updates <= self.max_updates, (n_updates, self.max_updates)
+                    if not 0 <= n_updates <= self.max_updates:  # cannot happen: updates_due grows by <= this
+                        raise TD3WalkerError(f"internal error: {n_updates} updates due for one chunk "
+                                             f"(at most {self.max_updates})")
                     if n_updates and self.learning_start is None:
                         self.learning_start = (time.perf_counter(), before)
                     self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n, n_updates)
@@ -287,6 +290,9 @@ class _Loop:
                 speed = self.learning_speed()
                 if t.eval_every and not interrupted and self.env_steps % t.eval_every:
                     self.start_evaluation()  # a final score for the final policy
+                if interrupted and self.pending_eval is not None:
+                    print(f"td3walker: waiting for the evaluation at step {self.pending_eval[2]} "
+                          "(Ctrl-C again to skip it)", flush=True)
                 self.finish_evaluation()
         except BaseException:
             try:  # nothing trained is lost to a crash or a second Ctrl-C
@@ -339,23 +345,25 @@ class _Loop:
         self.finish_evaluation()
         t = self.config.training
         policy = self.policy()
-        result = self.eval_thread.submit(run_episodes, policy, self.config.env.id, t.eval_episodes,
-                                         EVAL_SEED_OFFSET + 1000 * t.seed)
-        self.pending_eval = (result, policy, self.env_steps, self.episodes)
+        def evaluate() -> tuple[EvalResult, float]:  # in the eval thread: numpy and the env only
+            result = run_episodes(policy, self.config.env.id, t.eval_episodes, EVAL_SEED_OFFSET + 1000 * t.seed)
+            return result, time.perf_counter() - self.wall_start
+
+        self.pending_eval = (self.eval_thread.submit(evaluate), policy, self.env_steps, self.episodes)
 
     def finish_evaluation(self) -> None:
         """Wait for the evaluation in flight, if any, then log it and keep its policy."""
         if self.pending_eval is None:
             return
         future, policy, env_steps, episodes = self.pending_eval
-        result = future.result()
+        result, wall_seconds = future.result()
         self.pending_eval = None
         self.last_eval = result
         self.logger.evaluation({"env_steps": env_steps, "episodes": episodes, "mean": result.mean,
                                 "std": result.std, "min": result.min, "max": result.max,
                                 "fall_rate": result.fall_rate, "goal_rate": result.goal_rate,
                                 "mean_length": result.mean_length,
-                                "wall_seconds": time.perf_counter() - self.wall_start})
+                                "wall_seconds": wall_seconds})  # when the score was known
         # every evaluated policy is kept, so that the best can be chosen later on more episodes
         policy.save(self.run_dir / EVAL_POLICIES / f"step-{env_steps}.safetensors",
                     eval_score=result.mean, eval_episodes=result.episodes)
@@ -364,11 +372,15 @@ class _Loop:
             policy.save(self.run_dir / BEST_NAME, eval_score=result.mean, eval_episodes=result.episodes)
 
     def drop_evaluation(self) -> None:
-        """After an error: keep the evaluation in flight if it finished well, else forget it."""
-        try:
-            self.finish_evaluation()
-        except Exception:
-            self.pending_eval = None
+        """After an error or a second Ctrl-C: keep the evaluation in flight if it is done and
+        well, else forget it without waiting."""
+        if self.pending_eval is not None and self.pending_eval[0].done():
+            try:
+                self.finish_evaluation()
+            except Exception:
+                pass
+        self.pending_eval = None
+        self.eval_thread.shutdown(wait=False, cancel_futures=True)
 
     def postfix(self) -> str:
         parts = []

@@ -233,6 +233,12 @@ def test_run_updates_is_updates_on_fresh_batches_and_noise(state, rng):
                     jax.tree.leaves(want.critic) + jax.tree.leaves(want.actor_target)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     assert int(got.updates) == 3 and int(got.actor_updates) == 1
+    assert not np.allclose(eps[0], eps[1])
+    # the key moves on, so the next chunk draws new batches and noise
+    assert not np.array_equal(np.asarray(got.key), np.asarray(state.key))
+    _, next_sample_key, _ = jax.random.split(got.key, 3)
+    next_indices = replay_lib.sample_indices(replay, next_sample_key, (5, BATCH))
+    assert not np.array_equal(next_indices, indices)
 
 
 def test_twin_critic_is_two_independent_mlps(state, rng):
