@@ -1,0 +1,65 @@
+"""Milestones of one training run, to set beside a paper's learning curve.
+
+    python benchmarks/curve_report.py runs/hardcore-seed0 [--every 500]
+
+Prints two markdown tables: the first evaluation at or above 250, 280 and 300 (env steps,
+episodes, wall hours), and the 100-episode moving average of the true training return every
+``--every`` episodes with the env steps and wall hours at that point (the paper's figures
+plot the return per episode).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+THRESHOLDS = (250, 280, 300)
+
+
+def main() -> None:
+    import numpy as np
+
+    from td3walker.plots import load_run_curves, moving_average
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--every", type=int, default=500, help="episodes between rows of the second table")
+    args = parser.parse_args()
+    if args.every < 1:
+        parser.error("--every must be >= 1")
+    episodes, evals = load_run_curves(args.run_dir)
+    if not episodes:
+        parser.error(f"{args.run_dir} has no finished episode yet")
+
+    print("| first evaluation >= | env steps | episodes | wall hours | eval mean |")
+    print("|---|---|---|---|---|")
+    for threshold in THRESHOLDS:
+        row = next((r for r in evals if r["mean"] >= threshold), None)
+        if row is None:
+            print(f"| {threshold} | - | - | - | - |")
+        else:
+            print(f"| {threshold} | {int(row['env_steps'])} | {int(row['episodes'])} | "
+                  f"{row['wall_seconds'] / 3600:.2f} | {row['mean']:.1f} |")
+    best = max(evals, key=lambda r: r["mean"]) if evals else None
+    if best:
+        print(f"\nbest evaluation: {best['mean']:.1f} at {int(best['env_steps'])} env steps "
+              f"({int(best['episodes'])} episodes); evaluations: {len(evals)}")
+
+    average = moving_average(np.array([r["return"] for r in episodes]), 100)
+    print("\n| episode | env steps | wall hours | 100-episode mean return | falls in those 100 |")
+    print("|---|---|---|---|---|")
+    marks = list(range(args.every, len(episodes) + 1, args.every))
+    if not marks or marks[-1] != len(episodes):
+        marks.append(len(episodes))
+    for n in marks:
+        row = episodes[n - 1]
+        falls = sum(int(r["fell"]) for r in episodes[max(0, n - 100):n])
+        print(f"| {n} | {int(row['env_steps'])} | {row['wall_seconds'] / 3600:.2f} | {average[n - 1]:.1f} | {falls} |")
+
+
+if __name__ == "__main__":
+    main()
