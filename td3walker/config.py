@@ -48,6 +48,9 @@ class AlgorithmConfig:
     replay_size: int = 1_000_000
     learning_starts: int = 10_000
     updates_per_step: float = 1.0
+    # Store every episode that ends in a fall and one in N of the others (1: store all).
+    # Published hardcore solvers (TD3-FORK) keep failures over successes 5:1.
+    keep_successes_every: int = 1
 
 
 @dataclass(frozen=True)
@@ -219,6 +222,8 @@ def validate(config: TD3Config) -> None:
     _check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
     _check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
     _check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
+    _check(alg.keep_successes_every >= 1, "algorithm.keep_successes_every", ">= 1 (1 stores every episode)",
+           alg.keep_successes_every)
     _check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     _check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)

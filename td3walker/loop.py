@@ -20,6 +20,7 @@ import os
 import signal
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import datetime
@@ -171,6 +172,14 @@ class _Loop:
         # how the current episode began and what it did, so a resumed run can replay it exactly
         self.episode_reset: dict = {}
         self.episode_actions: list[np.ndarray] = []
+        # algorithm.keep_successes_every > 1: an episode's transitions wait on the host until it
+        # ends and is kept or dropped; kept ones queue for the buffer, a few chunks' worth per call
+        self.keep_every = c.algorithm.keep_successes_every
+        self.chunk_rows = t.chunk_size * (4 if self.keep_every > 1 else 1)
+        self.episode_transitions: list[tuple] = []
+        self.pending: deque[tuple] = deque()
+        self.successes_seen = self.episodes_stored = 0
+        self.rows_stored = 0  # transitions sent to the buffer (while it is empty, updates are skipped)
 
     def reset_env(self, seed: int | None = None) -> None:
         if seed is not None:
@@ -187,6 +196,12 @@ class _Loop:
         for key in ("env_steps", "episodes", "learning_episodes", "updates_dispatched", "best_eval",
                     "ep_return", "ep_training_return", "ep_length", "last_return"):
             setattr(self, key, loop[key])
+        self.successes_seen = loop.get("successes_seen", 0)
+        self.episodes_stored = loop.get("episodes_stored", 0)
+        self.rows_stored = int(self.replay.size)
+        if self.keep_every > 1 and "pending.obs" in arrays:
+            columns = [arrays[f"pending.{name}"] for name in replay_lib.Batch._fields]
+            self.pending = deque((o, a, float(r), n, float(d)) for o, a, r, n, d in zip(*columns))
         self.rng.bit_generator.state = loop["numpy_rng"]
         self.wall_start = time.perf_counter() - loop["wall_seconds"]
         n_layers = len(self.state.actor)
@@ -199,7 +214,10 @@ class _Loop:
             self.env.unwrapped.np_random.bit_generator.state = reset["rng_state"]
             self.reset_env()
         for action in arrays["episode_actions"]:
-            self.obs, *_ = self.env.step(action)
+            next_obs, reward, terminated, _, _ = self.env.step(action)
+            if self.keep_every > 1:  # this episode's transitions were waiting on the host
+                self.episode_transitions.append((self.obs, action, reward, next_obs, float(terminated)))
+            self.obs = next_obs
             self.episode_actions.append(action)
         truncate_logs(self.run_dir, self.env_steps)
         self.logger = RunLogger(self.run_dir, self.tensorboard)
@@ -209,9 +227,10 @@ class _Loop:
         learning_steps = self.env_steps - self.config.algorithm.learning_starts
         return exploration_sigma(self.config.noise, learning_steps, self.learning_episodes)
 
-    def collect(self, n: int, actor: Policy) -> replay_lib.Batch:
-        """``n`` env steps into a fresh chunk (padded to chunk_size rows)."""
-        size = self.config.training.chunk_size
+    def collect(self, n: int, actor: Policy) -> tuple[replay_lib.Batch, int]:
+        """``n`` env steps; returns a fresh chunk (padded to ``chunk_rows`` rows) of the
+        transitions for the buffer, and how many rows of it are filled."""
+        size = self.chunk_rows
         obs_dim, act_dim = self.spec.obs_dim, self.spec.act_dim
         chunk = replay_lib.Batch(np.zeros((size, obs_dim), np.float32), np.zeros((size, act_dim), np.float32),
                                  np.zeros(size, np.float32), np.zeros((size, obs_dim), np.float32),
@@ -225,8 +244,11 @@ class _Loop:
                 action = np.clip(actor(self.obs) + noise, self.low, self.high).astype(np.float32)
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             self.episode_actions.append(action)
-            chunk.obs[i], chunk.action[i], chunk.reward[i] = self.obs, action, reward
-            chunk.next_obs[i], chunk.terminal[i] = next_obs, float(terminated)
+            if self.keep_every > 1:
+                self.episode_transitions.append((self.obs, action, reward, next_obs, float(terminated)))
+            else:
+                chunk.obs[i], chunk.action[i], chunk.reward[i] = self.obs, action, reward
+                chunk.next_obs[i], chunk.terminal[i] = next_obs, float(terminated)
             self.env_steps += 1
             self.ep_return += info["true_reward"]
             self.ep_training_return += float(reward)
@@ -235,7 +257,23 @@ class _Loop:
                 self.end_episode(info)
             else:
                 self.obs = next_obs
-        return chunk
+        if self.keep_every == 1:
+            return chunk, n
+        filled = min(len(self.pending), size)
+        for row in range(filled):
+            chunk.obs[row], chunk.action[row], chunk.reward[row], chunk.next_obs[row], chunk.terminal[row] = \
+                self.pending.popleft()
+        return chunk, filled
+
+    def keep_episode(self, fell: bool) -> None:
+        """keep_successes_every > 1: queue the ended episode for the buffer if it fell, or if it
+        is the first of every ``keep_every`` episodes that did not."""
+        keep = fell or self.successes_seen % self.keep_every == 0
+        self.successes_seen += not fell
+        if keep:
+            self.pending.extend(self.episode_transitions)
+            self.episodes_stored += 1
+        self.episode_transitions = []
 
     def end_episode(self, info: dict) -> None:
         self.episodes += 1
@@ -244,6 +282,8 @@ class _Loop:
             "training_return": self.ep_training_return, "length": self.ep_length, "fell": info["fell"],
             "reached_goal": info["reached_goal"], "sigma": self.sigma(),
             "wall_seconds": time.perf_counter() - self.wall_start})
+        if self.keep_every > 1:
+            self.keep_episode(bool(info["fell"]))
         if self.env_steps > self.config.algorithm.learning_starts:
             self.learning_episodes += 1
         self.last_return = self.ep_return
@@ -264,7 +304,7 @@ class _Loop:
                 while self.env_steps < t.total_steps and stop.signal is None:
                     before = self.env_steps
                     n = self.chunk_length()
-                    chunk = self.collect(n, self.actor)
+                    chunk, n_new = self.collect(n, self.actor)
                     self.actor = self.policy()  # waits for the chunk in flight; one chunk old from here on
                     if pending_metrics is not None:
                         self.log_learner(pending_metrics)
@@ -272,9 +312,12 @@ class _Loop:
                     if not 0 <= n_updates <= self.max_updates:  # cannot happen: updates_due grows by <= this
                         raise TD3WalkerError(f"internal error: {n_updates} updates due for one chunk "
                                              f"(at most {self.max_updates})")
+                    self.rows_stored += n_new
+                    if self.rows_stored == 0:  # nothing to sample yet (only with keep_successes_every > 1)
+                        self.updates_dispatched, n_updates = self.updates_dispatched + n_updates, 0
                     if n_updates and self.learning_start is None:
                         self.learning_start = (time.perf_counter(), before)
-                    self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n, n_updates)
+                    self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n_new, n_updates)
                     self.updates_dispatched += n_updates
                     pending_metrics = metrics if n_updates else None
                     paused = time.perf_counter()
@@ -396,13 +439,24 @@ class _Loop:
                 "ep_return": self.ep_return, "ep_training_return": self.ep_training_return,
                 "ep_length": self.ep_length, "last_return": self.last_return,
                 "numpy_rng": self.rng.bit_generator.state, "episode_reset": self.episode_reset,
+                "successes_seen": self.successes_seen, "episodes_stored": self.episodes_stored,
                 "wall_seconds": time.perf_counter() - self.wall_start}
 
     def loop_arrays(self) -> dict[str, np.ndarray]:
         actor = self.actor or self.policy()
         arrays = {f"actor.{i}.{k}": layer[k] for i, layer in enumerate(actor.layers) for k in ("w", "b")}
         arrays["episode_actions"] = np.array(self.episode_actions, np.float32).reshape(-1, self.spec.act_dim)
+        if self.keep_every > 1:  # the transitions queued for the buffer
+            for name, column in zip(replay_lib.Batch._fields, self.pending_columns()):
+                arrays[f"pending.{name}"] = column
         return arrays
+
+    def pending_columns(self) -> list[np.ndarray]:
+        obs_dim, act_dim = self.spec.obs_dim, self.spec.act_dim
+        rows = list(self.pending)
+        shapes = ((obs_dim,), (act_dim,), (), (obs_dim,), ())
+        return [np.array([row[k] for row in rows], np.float32).reshape((len(rows),) + shape)
+                for k, shape in enumerate(shapes)]
 
     def save_checkpoint(self) -> None:
         self.finish_evaluation()  # its result (best score) belongs to the state being saved

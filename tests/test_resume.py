@@ -14,10 +14,11 @@ from td3walker.cli import main
 from td3walker.errors import CheckpointError
 
 
-def config():
+def config(keep_successes_every=1):
     return TD3Config.from_dict({
         "env": {"id": "Pendulum-v1"},
-        "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 10_000},
+        "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 10_000,
+                      "keep_successes_every": keep_successes_every},
         "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9},
         "training": {"total_steps": 5000, "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 0,
                      "chunk_size": 50},
@@ -35,12 +36,13 @@ def read_checkpoint(run_dir):
     return load_file(str(path)), loop
 
 
-def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path):
-    straight = td3walker.train(config(), tmp_path / "straight", tensorboard=False)
+@pytest.mark.parametrize("keep_successes_every", [1, 3])  # 3: episodes wait on the host before the buffer
+def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_successes_every):
+    straight = td3walker.train(config(keep_successes_every), tmp_path / "straight", tensorboard=False)
     assert not straight.interrupted
 
     config_file = tmp_path / "config.toml"
-    config_file.write_text(config().to_toml())
+    config_file.write_text(config(keep_successes_every).to_toml())
     run_dir = tmp_path / "interrupted"
     proc = subprocess.Popen([sys.executable, "-m", "td3walker.cli", "train", "--config", str(config_file),
                              "--run-dir", str(run_dir), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -57,3 +57,47 @@ def test_refuses_to_overwrite_a_run(tmp_path):
     td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
     with pytest.raises(td3walker.errors.TD3WalkerError, match="already holds a run"):
         td3walker.train(config, tmp_path / "run", tensorboard=False)
+
+
+def stored_replay(run_dir):
+    from safetensors.numpy import load_file
+
+    tensors = load_file(str(run_dir / "checkpoint.safetensors"))
+    return tensors["replay.obs"], tensors["replay.reward"]
+
+
+def test_keep_successes_every_drops_all_but_one_in_n_successes(tmp_path):
+    """Pendulum never falls: with keep_successes_every=3 the buffer holds episodes 1, 4, 7, 10
+    of ten (200 steps each), in order, and nothing of the others."""
+    from td3walker.envs import make_env
+
+    config = TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"},
+        "algorithm": {"hidden_width": 16, "learning_starts": 1000, "batch_size": 32, "replay_size": 5000,
+                      "keep_successes_every": 3},
+        "training": {"total_steps": 2000, "eval_every": 0, "chunk_size": 50},
+    })
+    run = td3walker.train(config, tmp_path / "run", tensorboard=False)
+    assert run.episodes == 10
+    obs, _ = stored_replay(tmp_path / "run")
+    assert obs.shape[0] == 4 * 200
+    env = make_env("Pendulum-v1")
+    starts = [env.reset(seed=0)[0]] + [env.reset()[0] for _ in range(9)]
+    for row, episode in zip(range(0, 800, 200), (0, 3, 6, 9)):
+        np.testing.assert_array_equal(obs[row], starts[episode])
+
+
+def test_keep_successes_every_keeps_every_fall(tmp_path):
+    """BipedalWalker with random actions: every episode that fell is stored whole; of the
+    others (time-outs) only the first of every 5."""
+    config = TD3Config.preset("walker").override("algorithm.keep_successes_every", 5)
+    config = config.override("algorithm.learning_starts", 3000).override("training.total_steps", 3000)
+    config = config.override("training.eval_every", 0)
+    td3walker.train(config, tmp_path / "run", tensorboard=False)
+    episodes = read_csv(tmp_path / "run" / "episodes.csv")
+    successes = [row for row in episodes if not row["fell"]]
+    expected = sum(row["length"] for row in episodes if row["fell"]) + \
+        sum(row["length"] for i, row in enumerate(successes) if i % 5 == 0)
+    obs, _ = stored_replay(tmp_path / "run")
+    assert any(row["fell"] for row in episodes)
+    assert obs.shape[0] == expected
