@@ -176,6 +176,8 @@ def cmd_presets(args) -> int:
             tricks.append("terminal on fall only")
         if c.noise.schedule != "constant":
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}")
+        if c.algorithm.keep_successes_every > 1:
+            tricks.append(f"stores 1 in {c.algorithm.keep_successes_every} episodes that do not fall")
         print(f"{name:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
     return 0
 
