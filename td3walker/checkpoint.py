@@ -42,7 +42,8 @@ def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[
     size = int(replay.size)
     for name, value in replay_lib.to_numpy(replay).items():
         tensors[f"replay.{name}"] = value[:size] if value.ndim else value
-    tensors = {k: np.array(v, order="C") for k, v in tensors.items()}  # keeps 0-d arrays 0-d
+    # C order without a copy where it already is (the buffer is a view of the learner's arrays)
+    tensors = {k: v if v.flags.c_contiguous else np.array(v, order="C") for k, v in tensors.items()}
     meta = {"format": FORMAT, "replay_capacity": int(replay.reward.shape[0]), "loop": loop}
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata={"td3walker": json.dumps(meta)})

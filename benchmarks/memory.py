@@ -1,0 +1,59 @@
+"""Memory of a full replay buffer: resident size with 1M transitions at width 190, and the
+extra peak while a checkpoint of it is written.
+
+    python benchmarks/memory.py [--capacity 1000000] [--width 190]
+
+The store is float32 (obs, action, reward, next_obs, terminal: 54 floats, 216 bytes a
+transition at 24 observations and 4 actions). The whole-run figure (the peak RSS of a real
+1M-transition hardcore run) is in benchmarks/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def status(field: str) -> int:
+    """VmRSS or VmHWM of this process in MiB."""
+    line = next(l for l in Path("/proc/self/status").read_text().splitlines() if l.startswith(field))
+    return int(line.split()[1]) // 1024
+
+
+def main() -> None:
+    import jax
+    import numpy as np
+
+    from td3walker import checkpoint, td3
+    from td3walker import replay as replay_lib
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--capacity", type=int, default=1_000_000)
+    parser.add_argument("--width", type=int, default=190)
+    args = parser.parse_args()
+
+    spec = td3.TD3Spec(24, 4, (-1.0,) * 4, (1.0,) * 4, width=args.width)
+    state = td3.init(spec, jax.random.PRNGKey(0))
+    before = status("VmRSS")
+    replay = replay_lib.empty(args.capacity, 24, 4)  # as training allocates it: every page written
+    replay = replay._replace(size=jax.numpy.int32(args.capacity))  # and checkpoint it as full
+    jax.block_until_ready(replay)
+    stored = sum(np.asarray(v).nbytes for v in replay) / 2**20
+    held = status("VmRSS")
+    Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to the current size
+    with tempfile.TemporaryDirectory() as folder:
+        checkpoint.save(Path(folder) / "c.safetensors", state, replay, {}, {})
+        size = (Path(folder) / "c.safetensors").stat().st_size / 2**20
+    peak = status("VmHWM")
+    print(f"replay of {args.capacity} transitions: {stored:.0f} MiB of arrays; process RSS {held} MiB "
+          f"({held - before} MiB more than before it)")
+    print(f"writing a checkpoint of it ({size:.0f} MiB file): peak RSS {peak} MiB, {peak - held} MiB above")
+
+
+if __name__ == "__main__":
+    main()
