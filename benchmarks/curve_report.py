@@ -1,11 +1,16 @@
 """Milestones of one training run, to set beside a paper's learning curve.
 
-    python benchmarks/curve_report.py runs/hardcore-seed0 [--every 500]
+    python benchmarks/curve_report.py runs/hardcore-seed0 [--every 500] [--fresh 50 --fresh-every 4]
 
 Prints two markdown tables: the first evaluation at or above 250, 280 and 300 (env steps,
 episodes, wall hours), and the 100-episode moving average of the true training return every
 ``--every`` episodes with the env steps and wall hours at that point (the paper's figures
 plot the return per episode).
+
+With ``--fresh N`` it also plays every ``--fresh-every``-th evaluated policy (and the best) of
+RUN_DIR/eval-policies/ on N fresh episodes (seeds 3,000,000 and up, the ones
+ship_policy.py selects on): the evaluations during training replay the same few seeds every
+time, so their best is flattered; this curve is not.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 THRESHOLDS = (250, 280, 300)
+FRESH_SEED = 3_000_000
 
 
 def main() -> None:
@@ -28,9 +34,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--every", type=int, default=500, help="episodes between rows of the second table")
+    parser.add_argument("--fresh", type=int, default=0, metavar="N", help="re-evaluate policies on N fresh episodes")
+    parser.add_argument("--fresh-every", type=int, default=4, metavar="K", help="every K-th evaluated policy")
     args = parser.parse_args()
-    if args.every < 1:
-        parser.error("--every must be >= 1")
+    if args.every < 1 or args.fresh < 0 or args.fresh_every < 1:
+        parser.error("--every and --fresh-every must be >= 1, --fresh >= 0")
     episodes, evals = load_run_curves(args.run_dir)
     if not episodes:
         parser.error(f"{args.run_dir} has no finished episode yet")
@@ -59,6 +67,27 @@ def main() -> None:
         row = episodes[n - 1]
         falls = sum(int(r["fell"]) for r in episodes[max(0, n - 100):n])
         print(f"| {n} | {int(row['env_steps'])} | {row['wall_seconds'] / 3600:.2f} | {average[n - 1]:.1f} | {falls} |")
+
+    if args.fresh:
+        fresh_curve(args.run_dir, evals, args.fresh, args.fresh_every)
+
+
+def fresh_curve(run_dir: Path, evals: list[dict], episodes: int, every: int) -> None:
+    import td3walker
+
+    best = max(evals, key=lambda r: r["mean"])
+    rows = [r for i, r in enumerate(evals) if (i + 1) % every == 0 or r is best or i == len(evals) - 1]
+    print(f"\n| env steps | episodes | wall hours | evaluation in training | {episodes} fresh episodes | falls | goals |")
+    print("|---|---|---|---|---|---|---|")
+    for row in rows:
+        path = run_dir / "eval-policies" / f"step-{int(row['env_steps'])}.safetensors"
+        if not path.exists():
+            print(f"| {int(row['env_steps'])} | - | - | {row['mean']:.1f} | (no {path.name}) | - | - |")
+            continue
+        result = td3walker.evaluate(path, episodes=episodes, seed=FRESH_SEED)
+        print(f"| {int(row['env_steps'])} | {int(row['episodes'])} | {row['wall_seconds'] / 3600:.2f} | "
+              f"{row['mean']:.1f} | {result.mean:.1f} +- {result.std:.1f} | {result.fall_rate:.0%} | "
+              f"{result.goal_rate:.0%} |", flush=True)
 
 
 if __name__ == "__main__":
