@@ -36,6 +36,8 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=500, help="episodes between rows of the second table")
     parser.add_argument("--fresh", type=int, default=0, metavar="N", help="re-evaluate policies on N fresh episodes")
     parser.add_argument("--fresh-every", type=int, default=4, metavar="K", help="every K-th evaluated policy")
+    parser.add_argument("--fresh-from", type=int, default=0, metavar="STEPS",
+                        help="only policies evaluated at or after this many env steps")
     args = parser.parse_args()
     if args.every < 1 or args.fresh < 0 or args.fresh_every < 1:
         parser.error("--every and --fresh-every must be >= 1, --fresh >= 0")
@@ -69,12 +71,15 @@ def main() -> None:
         print(f"| {n} | {int(row['env_steps'])} | {row['wall_seconds'] / 3600:.2f} | {average[n - 1]:.1f} | {falls} |")
 
     if args.fresh:
-        fresh_curve(args.run_dir, evals, args.fresh, args.fresh_every)
+        fresh_curve(args.run_dir, [r for r in evals if r['env_steps'] >= args.fresh_from], args.fresh,
+                    args.fresh_every)
 
 
 def fresh_curve(run_dir: Path, evals: list[dict], episodes: int, every: int) -> None:
     import td3walker
 
+    if not evals:
+        return
     best = max(evals, key=lambda r: r["mean"])
     rows = [r for i, r in enumerate(evals) if (i + 1) % every == 0 or r is best or i == len(evals) - 1]
     print(f"\n| env steps | episodes | wall hours | evaluation in training | {episodes} fresh episodes | falls | goals |")
