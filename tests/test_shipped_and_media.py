@@ -17,6 +17,13 @@ def test_shipped_v3_policy_loads_by_env_id_and_walks():
     assert result.mean > 200, f"shipped v3 policy scored {result.mean:.1f}"
 
 
+def test_shipped_hardcore_policy_loads_by_env_id_and_clears_the_course():
+    policy = td3walker.load_policy("BipedalWalkerHardcore-v3")
+    assert policy.env_id == "BipedalWalkerHardcore-v3" and policy.layers[0]["w"].shape == (24, 190)
+    result = td3walker.evaluate("BipedalWalkerHardcore-v3", episodes=1, seed=0)
+    assert result.mean > 0, f"shipped hardcore policy scored {result.mean:.1f}"  # 287.5 and the goal when shipped
+
+
 def test_unknown_env_id_has_no_shipped_policy():
     with pytest.raises(PolicyFileError, match="policy not found"):
         td3walker.load_policy("Pendulum-v1")
