@@ -22,8 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-THRESHOLDS = (250, 280, 300)
-FRESH_SEED = 3_000_000
+from ship_policy import SELECT_SEED, THRESHOLDS, first_row_reaching  # noqa: E402  (benchmarks/ is on sys.path)
 
 
 def main() -> None:
@@ -48,7 +47,7 @@ def main() -> None:
     print("| first evaluation >= | env steps | episodes | wall hours | eval mean |")
     print("|---|---|---|---|---|")
     for threshold in THRESHOLDS:
-        row = next((r for r in evals if r["mean"] >= threshold), None)
+        row = first_row_reaching(evals, threshold)
         if row is None:
             print(f"| {threshold} | - | - | - | - |")
         else:
@@ -89,7 +88,7 @@ def fresh_curve(run_dir: Path, evals: list[dict], episodes: int, every: int) -> 
         if not path.exists():
             print(f"| {int(row['env_steps'])} | - | - | {row['mean']:.1f} | (no {path.name}) | - | - |")
             continue
-        result = td3walker.evaluate(path, episodes=episodes, seed=FRESH_SEED)
+        result = td3walker.evaluate(path, episodes=episodes, seed=SELECT_SEED)
         print(f"| {int(row['env_steps'])} | {int(row['episodes'])} | {row['wall_seconds'] / 3600:.2f} | "
               f"{row['mean']:.1f} | {result.mean:.1f} +- {result.std:.1f} | {result.fall_rate:.0%} | "
               f"{result.goal_rate:.0%} |", flush=True)

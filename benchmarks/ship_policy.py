@@ -45,8 +45,13 @@ def machine() -> str:
     return f"{os.cpu_count()} cores ({cpu}), no GPU, Python {platform.python_version()}"
 
 
+def first_row_reaching(evals: list[dict], threshold: float) -> dict | None:
+    """The first evaluation with mean >= threshold, if any."""
+    return next((row for row in evals if row["mean"] >= threshold), None)
+
+
 def first_reaching(evals: list[dict], threshold: float) -> str:
-    row = next((row for row in evals if row["mean"] >= threshold), None)
+    row = first_row_reaching(evals, threshold)
     if row is None:
         return "none"
     return (f"{int(row['env_steps'])} env steps, {int(row['episodes'])} episodes, "
