@@ -141,7 +141,8 @@ def update_seconds_and_flops(width: int, n_chunks: int = 20, chunk: int = 64) ->
         cost = jax.jit(fn).lower(*args).compile().cost_analysis()
         return float((cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"])
 
-    critic = flops_of(lambda s, b, k: td3.critic_update(spec, s, b, k), state, batch, jax.random.PRNGKey(2))
+    eps = td3.smoothing_noise(spec, jax.random.PRNGKey(2), (spec.batch_size, spec.act_dim))
+    critic = flops_of(lambda s, b, e: td3.critic_update(spec, s, b, e), state, batch, eps)
     actor = flops_of(lambda s, b: td3.actor_and_target_update(spec, s, b), state, batch)
     flops = critic + actor / spec.policy_delay
     return seconds, flops

@@ -162,24 +162,50 @@ def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax
     return state, (c_loss, a_loss, q_mean, do_actor)
 
 
+UNROLL_MAX_DELAY = 4  # larger delays take the per-update loop (an unrolled group would be long to compile)
+
+
 def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, count: jax.Array, max_count: int):
     """``count`` updates (a traced number, so no recompile when it changes; at most the static
     ``max_count``), each on a fresh uniform batch. The random numbers of all ``max_count``
     updates (batch indices, smoothing noise) are drawn up front in two batched calls: the
-    same distributions as a draw per update, at a fraction of the cost."""
+    same distributions as a draw per update, at a fraction of the cost.
+
+    The updates are the same sequence as ``update`` applied ``count`` times. For speed, the
+    loop body is a whole group of ``policy_delay`` critic updates followed by the actor's,
+    unrolled and with no branch; the updates before the counter reaches a multiple of the
+    delay, and those left after the last whole group, take ``update`` one at a time."""
     key, sample_key, noise_key = jax.random.split(state.key, 3)
     indices = replay_lib.sample_indices(replay, sample_key, (max_count, spec.batch_size))
     eps = smoothing_noise(spec, noise_key, (max_count, spec.batch_size, spec.act_dim))
+    delay = spec.policy_delay
+    count = jnp.minimum(count, max_count)
 
-    def body(i, carry):
+    def one(i, carry):
         state, sums = carry
-        batch = replay_lib.gather(replay, indices[i])
-        state, (c_loss, a_loss, q, did_actor) = update(spec, state, batch, eps[i])
+        state, (c_loss, a_loss, q, did_actor) = update(spec, state, replay_lib.gather(replay, indices[i]), eps[i])
         return state, (sums[0] + c_loss, sums[1] + a_loss, sums[2] + q, sums[3] + did_actor)
 
+    def group(first, carry):
+        state, (c_sum, a_sum, q_sum, n_actor) = carry
+        for j in range(delay):
+            batch = replay_lib.gather(replay, indices[first + j])
+            state, c_loss, q = critic_update(spec, state, batch, eps[first + j])
+            c_sum, q_sum = c_sum + c_loss, q_sum + q
+        state, a_loss = actor_and_target_update(spec, state, batch)  # on the last critic update's batch
+        return state, (c_sum, a_sum + a_loss, q_sum, n_actor + 1.0)
+
     zero = jnp.float32(0.0)
-    state, (c_sum, a_sum, q_sum, n_actor) = jax.lax.fori_loop(
-        0, jnp.minimum(count, max_count), body, (state._replace(key=key), (zero, zero, zero, zero)))
+    carry = (state._replace(key=key), (zero, zero, zero, zero))
+    if delay > UNROLL_MAX_DELAY:
+        carry = jax.lax.fori_loop(0, count, one, carry)
+    else:
+        head = jnp.minimum((-state.updates) % delay, count)  # until the counter is a multiple of delay
+        groups = (count - head) // delay
+        carry = jax.lax.fori_loop(0, head, one, carry)
+        carry = jax.lax.fori_loop(0, groups, lambda g, c: group(head + g * delay, c), carry)
+        carry = jax.lax.fori_loop(head + groups * delay, count, one, carry)
+    state, (c_sum, a_sum, q_sum, n_actor) = carry
     n = jnp.maximum(count, 1).astype(jnp.float32)
     return state, Metrics(c_sum / n, a_sum / jnp.maximum(n_actor, 1.0), q_sum / n)
 

@@ -215,29 +215,40 @@ def test_run_updates_counts_exactly(state, rng):
     assert np.isfinite(float(metrics.critic_loss))
 
 
-def test_run_updates_is_updates_on_fresh_batches_and_noise(state, rng):
+@pytest.mark.parametrize("delay, done_before, count", [
+    (2, 0, 3),  # groups of two, then one left over
+    (2, 1, 6),  # one update to reach a multiple of the delay, groups, one left over
+    (3, 2, 8),
+    (1, 0, 4),
+    (5, 3, 7),  # a delay too long to unroll: one update at a time
+])
+def test_run_updates_is_updates_on_fresh_batches_and_noise(state, rng, delay, done_before, count):
     """A chunk of updates equals update() applied in turn to the chunk's declared random
-    draws: a fresh uniform batch and fresh smoothing noise for every update."""
-    spec = make_spec(policy_delay=2)
+    draws: a fresh uniform batch and fresh smoothing noise for every update, and the actor's
+    turn every ``delay``-th critic update counted from the run's start."""
+    spec = make_spec(policy_delay=delay)
     replay = filled_replay(rng)
-    got, _ = jax.jit(lambda s, r: td3.run_updates(spec, s, r, 3, 5))(state, replay)
+    state = state._replace(updates=jnp.int32(done_before))
+    max_count = count + 2
+    got, _ = jax.jit(lambda s, r: td3.run_updates(spec, s, r, count, max_count))(state, replay)
     _, sample_key, noise_key = jax.random.split(state.key, 3)
-    indices = replay_lib.sample_indices(replay, sample_key, (5, BATCH))
-    eps = td3.smoothing_noise(spec, noise_key, (5, BATCH, ACT))
-    assert len({tuple(np.asarray(row)) for row in indices}) == 5
+    indices = replay_lib.sample_indices(replay, sample_key, (max_count, BATCH))
+    eps = td3.smoothing_noise(spec, noise_key, (max_count, BATCH, ACT))
+    assert len({tuple(np.asarray(row)) for row in indices}) == max_count
     assert int(np.asarray(indices).max()) < int(replay.size)
     want = state
-    for i in range(3):
+    for i in range(count):
         want, _ = td3.update(spec, want, replay_lib.gather(replay, indices[i]), eps[i])
-    for a, b in zip(jax.tree.leaves(got.critic) + jax.tree.leaves(got.actor_target),
-                    jax.tree.leaves(want.critic) + jax.tree.leaves(want.actor_target)):
+    for a, b in zip(jax.tree.leaves(got[:6]), jax.tree.leaves(want[:6])):  # networks, targets, optimisers
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    assert int(got.updates) == 3 and int(got.actor_updates) == 1
+    assert int(got.updates) == done_before + count
+    assert int(got.actor_updates) == (done_before + count) // delay - done_before // delay
+    assert int(got.actor_updates) == int(want.actor_updates)
     assert not np.allclose(eps[0], eps[1])
     # the key moves on, so the next chunk draws new batches and noise
     assert not np.array_equal(np.asarray(got.key), np.asarray(state.key))
     _, next_sample_key, _ = jax.random.split(got.key, 3)
-    next_indices = replay_lib.sample_indices(replay, next_sample_key, (5, BATCH))
+    next_indices = replay_lib.sample_indices(replay, next_sample_key, (max_count, BATCH))
     assert not np.array_equal(next_indices, indices)
 
 
