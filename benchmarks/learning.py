@@ -120,7 +120,8 @@ def report(out_png: Path) -> None:
     sys.path.insert(0, str(ROOT))
     from td3walker.plots import plot_runs
 
-    dirs = sorted(d for d in KEPT.iterdir() if (d / "evaluations.csv").exists())
+    dirs = sorted(d for d in KEPT.iterdir()  # the v3 variants' runs (hardcore runs are kept there too)
+                  if (d / "evaluations.csv").exists() and d.name.rsplit("-seed", 1)[0] in VARIANTS)
     rows = [summarise(d) for d in dirs]
     print("| run | steps to 300 | episodes to 300 | wall s to 300 | best eval | final eval (steps) | "
           "evals >= 300 after first | worst eval after first |")

@@ -46,26 +46,36 @@ def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | N
     if out.suffix.lower() != ".png":
         raise TD3WalkerError(f"plot file must end in .png, got '{out.name}'")
     labels = labels or [Path(d).name for d in run_dirs]
-    fig, ax = plt.subplots(figsize=(9, 5), dpi=110)
+    many = len(run_dirs) > 6  # then the legend goes beside the axes, where it cannot hide curves
+    fig, ax = plt.subplots(figsize=(12, 5.5) if many else (9, 5), dpi=110)
+    colors = plt.get_cmap("tab20" if len(run_dirs) > 10 else "tab10").colors
     for i, (run_dir, label) in enumerate(zip(run_dirs, labels)):
         episodes, evals = load_run_curves(Path(run_dir))
         if not episodes:
             continue
-        color = f"C{i % 10}"
+        color = colors[i % len(colors)]
         x = np.array([row[x_axis] for row in episodes])
         returns = np.array([row["return"] for row in episodes])
         ax.plot(x, returns, color=color, alpha=0.18, linewidth=0.7)
-        ax.plot(x, moving_average(returns, window), color=color, linewidth=1.8, label=f"{label} ({window}-episode mean)")
+        ax.plot(x, moving_average(returns, window), color=color, linewidth=1.8, label=label)
         if evals:
             ex = np.array([row["episodes" if x_axis == "episode" else "env_steps"] for row in evals])
             ax.plot(ex, [row["mean"] for row in evals], "o", color=color, markersize=3.5, markeredgecolor="black",
-                    markeredgewidth=0.4, label=f"{label} evaluations")
+                    markeredgewidth=0.4)
     ax.axhline(300, color="grey", linestyle="--", linewidth=0.8)
     ax.set_xlabel("training episode" if x_axis == "episode" else "env steps")
     ax.set_ylabel("return (true reward)")
     ax.set_title(title or "td3walker learning curves")
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    # one entry per run; the key to the three kinds of mark once
+    ax.plot([], [], color="grey", alpha=0.4, linewidth=0.7, label="(faint: each training episode)")
+    ax.plot([], [], color="grey", linewidth=1.8, label=f"(line: {window}-episode mean)")
+    ax.plot([], [], "o", color="grey", markersize=3.5, markeredgecolor="black", markeredgewidth=0.4,
+            label="(dots: evaluation means)")
+    if many:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0.0)
+    else:
+        ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
