@@ -112,6 +112,11 @@ def summarise(run_dir: Path) -> dict:
     }
 
 
+def variant_of(run_name: str) -> str:
+    """walker-actor-lr-3e-4-seed1 -> walker-actor-lr-3e-4."""
+    return run_name.rsplit("-seed", 1)[0]
+
+
 def fmt(value, pattern="{:.0f}"):
     return "-" if value is None else pattern.format(value)
 
@@ -121,7 +126,7 @@ def report(out_png: Path) -> None:
     from td3walker.plots import plot_runs
 
     dirs = sorted(d for d in KEPT.iterdir()  # the v3 variants' runs (hardcore runs are kept there too)
-                  if (d / "evaluations.csv").exists() and d.name.rsplit("-seed", 1)[0] in VARIANTS)
+                  if (d / "evaluations.csv").exists() and variant_of(d.name) in VARIANTS)
     rows = [summarise(d) for d in dirs]
     print("| run | steps to 300 | episodes to 300 | wall s to 300 | best eval | final eval (steps) | "
           "evals >= 300 after first | worst eval after first |")
@@ -134,7 +139,7 @@ def report(out_png: Path) -> None:
           "median best | median final | median share >= 300 after first | median worst after first |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for variant in VARIANTS:
-        group = [r for r in rows if r["run"].rsplit("-seed", 1)[0] == variant]
+        group = [r for r in rows if variant_of(r["run"]) == variant]
         if not group:
             continue
         solved = [r for r in group if r["steps_to_300"] is not None]
