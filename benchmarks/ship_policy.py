@@ -13,6 +13,10 @@ mostly luck. The shipped policy is copied to td3walker/policies/NAME.safetensors
 evaluated on 100 more fresh deterministic episodes of the true reward (seeds 2,000,000 and
 up: disjoint from the training env's seed, from the evaluations during training, which use
 1,000,000 and up, and from the selection). The run's curve goes to NAME.png, the card to NAME.md.
+
+With ``--average FROM:TO`` the shipped policy is instead the weight average of the policies
+the run evaluated from env step FROM to TO (``td3walker average RUN_DIR --from-step FROM
+--to-step TO``). A run continued in several parts says so in ``--note``.
 """
 
 from __future__ import annotations
@@ -72,12 +76,24 @@ def main() -> None:
     parser.add_argument("--select", type=int, default=0, metavar="K",
                         help="re-evaluate the K best evaluated policies and ship the best of them")
     parser.add_argument("--select-episodes", type=int, default=50)
+    parser.add_argument("--average", metavar="FROM:TO",
+                        help="ship the weight average of the policies evaluated from env step FROM to TO")
     parser.add_argument("--out-dir", type=Path, default=ROOT / "td3walker" / "policies",
                         help="where the policy, card and curve go (default: the package's policies)")
     args = parser.parse_args()
 
     if args.select < 0 or args.select_episodes < 1 or args.episodes < 1:
         parser.error("--select must be >= 0, --select-episodes and --episodes >= 1")
+    if args.average and args.select:
+        parser.error("--average and --select choose the policy in two different ways: give one")
+    window = None
+    if args.average:
+        try:
+            window = tuple(int(part) for part in args.average.split(":"))
+            if len(window) != 2 or window[0] > window[1]:
+                raise ValueError
+        except ValueError:
+            parser.error(f"--average: expected FROM:TO env steps with FROM <= TO, got '{args.average}'")
     run = args.run_dir
     evals = read_csv(run / "evaluations.csv")
     episodes = read_csv(run / "episodes.csv")
@@ -99,15 +115,28 @@ def main() -> None:
                      .format(k=args.select, n=args.select_episodes, s=SELECT_SEED)
                      + "\n".join(f"  {row['env_steps']:.0f} steps: {row['mean']:.1f} in training, {mean:.1f} here"
                                   for mean, _, row in scores))
+    folder = args.out_dir
+    folder.mkdir(parents=True, exist_ok=True)
+    if window:
+        averaged = td3walker.average(run, *window)
+        chosen = averaged.save(folder / f"{args.name}.safetensors")
     policy = td3walker.load_policy(chosen)
     at = next((row for row in evals if row["env_steps"] == policy.metadata.get("steps_trained")), None)
     if at is None:
         parser.error(f"{chosen}: its step ({policy.metadata.get('steps_trained')}) is not in {run / 'evaluations.csv'}")
     result = td3walker.evaluate(policy, policy.env_id, episodes=args.episodes, seed=CARD_SEED)
 
-    folder = args.out_dir
-    folder.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(chosen, folder / f"{args.name}.safetensors")
+    if window:
+        steps = policy.metadata["averaged_steps"]
+        this = (f"the weight average of the {len(steps)} policies the run evaluated from {min(steps)} to "
+                f"{max(steps)} env steps\n  (`td3walker average {run} --from-step {window[0]} --to-step {window[1]}`); "
+                f"the last of them was evaluated after {int(at['episodes'])} episodes\n  and {int(at['env_steps'])} env steps "
+                f"({at['wall_seconds'] / 3600:.2f} h wall)")
+    else:
+        shutil.copy2(chosen, folder / f"{args.name}.safetensors")
+        this = (f"evaluated during training after {int(at['episodes'])} episodes and {int(at['env_steps'])} env steps\n"
+                f"  ({at['wall_seconds'] / 3600:.2f} h wall), scoring {at['mean']:.1f} on that "
+                f"{int(policy.metadata.get('eval_episodes', 0))}-episode evaluation{selection}")
     plot_runs([run], folder / f"{args.name}.png", labels=[args.name], title=f"{policy.env_id}: training of the shipped policy")
     last = episodes[-1]
     final = td3walker.load_policy(run / "policy.safetensors").metadata
@@ -132,8 +161,7 @@ Reproduce: `td3walker evaluate {policy.env_id} --episodes {args.episodes} --seed
 
 - command: `{args.command}`
 - preset `{policy.metadata.get('preset')}`, seed {policy.metadata.get('seed')}, network width {policy.layers[0]['w'].shape[1]}
-- this policy: evaluated during training after {int(at['episodes'])} episodes and {int(at['env_steps'])} env steps
-  ({at['wall_seconds'] / 3600:.2f} h wall), scoring {at['mean']:.1f} on that {int(policy.metadata.get('eval_episodes', 0))}-episode evaluation{selection}
+- this policy: {this}
 - whole run: {final['steps_trained']} env steps, {final['episodes_trained']} episodes (the last one ended at
   {last['wall_seconds'] / 3600:.2f} h wall)
 {firsts}

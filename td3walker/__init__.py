@@ -7,12 +7,14 @@ The public API:
 - ``evaluate(policy, env_id=None, episodes=10, seed=0) -> EvalResult``: deterministic,
   on the unmodified env and its true reward.
 - ``load_policy(path) -> Policy``: a policy file or a run directory.
+- ``average(run_dir, from_step=0, to_step=None) -> Policy``: the weight average of the
+  policies a run evaluated in that window of env steps.
 - ``Policy``: ``policy(obs)`` gives float32 actions, numpy only.
 """
 
-from td3walker.api import evaluate, load_policy, resume, train
+from td3walker.api import average, evaluate, load_policy, resume, train
 from td3walker.config import TD3Config
 from td3walker.policy import Policy
 
-__all__ = ["TD3Config", "train", "resume", "evaluate", "load_policy", "Policy"]
+__all__ = ["TD3Config", "train", "resume", "evaluate", "load_policy", "average", "Policy"]
 __version__ = "0.1.0"

@@ -84,6 +84,15 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--window", type=_positive_int, default=100, help="moving-average window (default: 100)")
     plot.add_argument("--title", help="plot title")
 
+    average = sub.add_parser("average", help="average the policies a run evaluated",
+                             description="Write the weight average of the policies RUN_DIR evaluated during training "
+                             "(RUN_DIR/eval-policies/) from --from-step to --to-step: stochastic weight averaging.")
+    average.add_argument("run_dir", metavar="RUN_DIR")
+    average.add_argument("--from-step", type=_non_negative_int, default=0, metavar="N",
+                         help="first env step to include (default: 0)")
+    average.add_argument("--to-step", type=_non_negative_int, metavar="M", help="last env step to include (default: the last)")
+    average.add_argument("--out", metavar="FILE", help="policy file to write (default: RUN_DIR/average.safetensors)")
+
     sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
     return parser
 
@@ -163,6 +172,25 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_average(args) -> int:
+    from pathlib import Path
+
+    from td3walker.api import average
+    from td3walker.policy import AVERAGE_NAME
+
+    if args.to_step is not None and args.to_step < args.from_step:
+        raise TD3WalkerError(f"--to-step {args.to_step} is before --from-step {args.from_step}")
+    out = Path(args.out) if args.out else Path(args.run_dir) / AVERAGE_NAME
+    if out.suffix != ".safetensors":
+        raise TD3WalkerError(f"--out must be a .safetensors file, got '{out.name}'")
+    policy = average(args.run_dir, args.from_step, args.to_step)
+    steps = policy.metadata["averaged_steps"]
+    policy.save(out)
+    print(f"averaged {len(steps)} policies of {args.run_dir} (env steps {min(steps)} to {max(steps)}): {out}")
+    print(f"evaluate it: td3walker evaluate {out} --episodes 100")
+    return 0
+
+
 def cmd_presets(args) -> int:
     from td3walker.config import TD3Config, preset_names
 
@@ -183,7 +211,7 @@ def cmd_presets(args) -> int:
 
 
 COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "demo": cmd_demo, "plot": cmd_plot,
-            "presets": cmd_presets}
+            "average": cmd_average, "presets": cmd_presets}
 
 
 def main(argv: list[str] | None = None) -> int:

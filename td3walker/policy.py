@@ -11,7 +11,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -20,6 +20,7 @@ from td3walker.errors import PolicyFileError
 FORMAT = "td3walker-policy-1"
 POLICY_NAME = "policy.safetensors"  # a run directory's final policy
 BEST_NAME = "best.safetensors"  # and its best by evaluation
+AVERAGE_NAME = "average.safetensors"  # and, if asked for, the average of its evaluated policies
 EVAL_POLICIES = "eval-policies"  # and every evaluated policy, as eval-policies/step-N.safetensors
 METADATA_KEY = "td3walker"
 
@@ -126,3 +127,28 @@ def _check_shapes(path: Path, policy: Policy, meta: dict[str, Any]) -> None:
                                   f"metadata says {expected_w}/{expected_b}")
     if policy.action_low.shape != (policy.act_dim,) or policy.action_high.shape != (policy.act_dim,):
         raise PolicyFileError(f"{path}: action bounds do not match the action size {policy.act_dim}")
+
+
+def average_policies(policies: Sequence[Policy]) -> Policy:
+    """The policy whose weights are the element-wise mean of ``policies``' weights: stochastic
+    weight averaging (Izmailov et al. 2018; Nikishin et al. 2018 for deep RL). Meant for the
+    policies one run evaluated along the way, which share an architecture and an env."""
+    if not policies:
+        raise PolicyFileError("no policies to average")
+    first = policies[0]
+    shapes = [(l["w"].shape, l["b"].shape) for l in first.layers]
+    for i, other in enumerate(policies[1:], start=1):
+        if [(l["w"].shape, l["b"].shape) for l in other.layers] != shapes:
+            raise PolicyFileError(f"policy {i} has other layer sizes than policy 0: cannot average them")
+        if other.env_id != first.env_id:
+            raise PolicyFileError(f"policy {i} is for {other.env_id!r}, policy 0 for {first.env_id!r}")
+        if not (np.array_equal(other.action_low, first.action_low) and np.array_equal(other.action_high, first.action_high)):
+            raise PolicyFileError(f"policy {i} has other action bounds than policy 0")
+    layers = [{name: np.mean([p.layers[i][name] for p in policies], axis=0, dtype=np.float64)
+               for name in ("w", "b")} for i in range(len(shapes))]
+    # the average has trained as long as its latest member: keep that one's metadata
+    steps = [p.metadata.get("steps_trained") for p in policies]
+    latest = max(policies, key=lambda p: p.metadata.get("steps_trained") or 0)
+    metadata = {k: v for k, v in latest.metadata.items() if k not in ("eval_score", "eval_episodes")}
+    metadata.update(averaged_policies=len(policies), averaged_steps=steps)
+    return Policy(layers, first.action_low, first.action_high, metadata)

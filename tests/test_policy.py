@@ -89,3 +89,89 @@ def test_evaluate_reports_true_reward_statistics():
             assert ret < -90  # the true -100 of a fall is in the return, never the training -1
     again = evaluate(policy, "BipedalWalker-v3", episodes=3, seed=11)
     assert again.returns == result.returns  # deterministic given the seeds
+
+
+def write_run_policies(run_dir, rng, steps, hidden=(8, 8)):
+    """A run directory's eval-policies/ as training writes it: step-N.safetensors for each N."""
+    policies = {}
+    for step in steps:
+        policy = random_policy(rng, hidden=hidden)
+        policy.save(run_dir / "eval-policies" / f"step-{step}.safetensors", steps_trained=step,
+                    episodes_trained=step // 100, eval_score=float(step), eval_episodes=10)
+        policies[step] = policy
+    return policies
+
+
+def test_average_policies_is_the_elementwise_mean_of_the_weights():
+    from td3walker.policy import average_policies
+
+    rng = np.random.default_rng(4)
+    members = [random_policy(rng) for _ in range(3)]
+    for i, member in enumerate(members):
+        member.metadata.update(steps_trained=1000 * (i + 1), eval_score=1.0)
+    averaged = average_policies(members)
+    for i, layer in enumerate(averaged.layers):
+        for name in ("w", "b"):
+            expected = (members[0].layers[i][name].astype(np.float64) + members[1].layers[i][name]
+                        + members[2].layers[i][name]) / 3
+            np.testing.assert_allclose(layer[name], expected, rtol=1e-6, atol=1e-6)
+    obs = rng.standard_normal((32, 24))
+    hidden = np.maximum(np.maximum(obs @ averaged.layers[0]["w"] + averaged.layers[0]["b"], 0)
+                        @ averaged.layers[1]["w"] + averaged.layers[1]["b"], 0)
+    np.testing.assert_allclose(averaged(obs), np.tanh(hidden @ averaged.layers[2]["w"] + averaged.layers[2]["b"]),
+                               rtol=1e-5, atol=1e-5)
+    assert averaged.metadata["averaged_policies"] == 3 and averaged.metadata["averaged_steps"] == [1000, 2000, 3000]
+    assert averaged.metadata["steps_trained"] == 3000 and "eval_score" not in averaged.metadata
+
+
+def test_average_policies_refuses_policies_that_do_not_match():
+    from td3walker.policy import average_policies
+
+    rng = np.random.default_rng(5)
+    base = random_policy(rng)
+    with pytest.raises(PolicyFileError, match="no policies"):
+        average_policies([])
+    with pytest.raises(PolicyFileError, match="other layer sizes"):
+        average_policies([base, random_policy(rng, hidden=(8, 9))])
+    other_env = random_policy(rng)
+    other_env.metadata["env_id"] = "BipedalWalkerHardcore-v3"
+    with pytest.raises(PolicyFileError, match="is for 'BipedalWalkerHardcore-v3'"):
+        average_policies([base, other_env])
+    wide = Policy(random_policy(rng).layers, -2 * np.ones(4), 2 * np.ones(4), {"env_id": "BipedalWalker-v3"})
+    with pytest.raises(PolicyFileError, match="action bounds"):
+        average_policies([base, wide])
+
+
+def test_average_of_a_window_of_a_runs_evaluated_policies(tmp_path):
+    from td3walker import average
+
+    members = write_run_policies(tmp_path, np.random.default_rng(6), (1000, 2000, 3000, 10000))
+    averaged = average(tmp_path, from_step=2000, to_step=3000)
+    assert averaged.metadata["averaged_steps"] == [2000, 3000]
+    np.testing.assert_allclose(averaged.layers[1]["w"], (members[2000].layers[1]["w"] + members[3000].layers[1]["w"]) / 2,
+                               rtol=1e-6, atol=1e-6)
+    assert average(tmp_path, from_step=2500).metadata["averaged_steps"] == [3000, 10000]  # numeric, not name order
+    assert average(tmp_path).metadata["averaged_policies"] == 4
+    with pytest.raises(PolicyFileError, match="no evaluated policy from step 20000 to the last .it has steps 1000 to 10000"):
+        average(tmp_path, from_step=20000)
+    with pytest.raises(PolicyFileError, match="has no eval-policies/ folder"):
+        average(tmp_path / "eval-policies")
+
+
+def test_average_command_writes_a_policy_that_loads(tmp_path, capsys):
+    from td3walker.cli import main
+
+    write_run_policies(tmp_path, np.random.default_rng(7), (1000, 2000, 3000))
+    assert main(["average", str(tmp_path), "--from-step", "2000"]) == 0
+    assert "averaged 2 policies" in capsys.readouterr().out
+    written = load_policy(tmp_path / "average.safetensors")
+    assert written.metadata["averaged_steps"] == [2000, 3000] and written.env_id == "BipedalWalker-v3"
+    out = tmp_path / "elsewhere.safetensors"
+    assert main(["average", str(tmp_path), "--to-step", "1000", "--out", str(out)]) == 0
+    assert load_policy(out).metadata["averaged_steps"] == [1000]
+    for argv, message in ((["--from-step", "5", "--to-step", "2"], "--to-step 2 is before --from-step 5"),
+                          (["--out", str(tmp_path / "a.txt")], "--out must be a .safetensors file"),
+                          (["--from-step", "4000"], "no evaluated policy from step 4000")):
+        assert main(["average", str(tmp_path), *argv]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
