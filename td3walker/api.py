@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 from td3walker.config import TD3Config
 from td3walker.errors import PolicyFileError
 from td3walker.evaluate import EvalResult, evaluate_policy
-from td3walker.policy import BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_policies, load_policy_file
+from td3walker.policy import BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies, load_policy_file
 
 if TYPE_CHECKING:
     from td3walker.loop import RunResult
@@ -73,29 +73,10 @@ def load_policy(path: str | Path) -> Policy:
     return load_policy_file(policy_path(path))
 
 
-def evaluated_policy_files(run_dir: str | Path) -> dict[int, Path]:
-    """The policies a run evaluated during training, by env step: RUN_DIR/eval-policies/step-N.safetensors."""
-    folder = Path(run_dir) / EVAL_POLICIES
-    if not folder.is_dir():
-        raise PolicyFileError(f"{run_dir} has no {EVAL_POLICIES}/ folder (is it a run directory that evaluated?)")
-    files = {}
-    for path in folder.glob("step-*.safetensors"):
-        step = path.name[len("step-"):-len(".safetensors")]
-        if step.isdigit():
-            files[int(step)] = path
-    return dict(sorted(files.items()))
-
-
 def average(run_dir: str | Path, from_step: int = 0, to_step: int | None = None) -> Policy:
     """The weight average of the policies ``run_dir`` evaluated at env steps ``from_step`` to
     ``to_step`` (both included; default: to the last). See ``policy.average_policies``."""
-    files = evaluated_policy_files(run_dir)
-    chosen = [path for step, path in files.items() if step >= from_step and (to_step is None or step <= to_step)]
-    if not chosen:
-        have = f"steps {min(files)} to {max(files)}" if files else "none"
-        upto = "the last" if to_step is None else str(to_step)
-        raise PolicyFileError(f"{run_dir}: no evaluated policy from step {from_step} to {upto} (it has {have})")
-    return average_policies([load_policy_file(path) for path in chosen])
+    return average_evaluated_policies(run_dir, from_step, to_step)
 
 
 def evaluate(policy: Policy | str | Path, env_id: str | None = None, episodes: int = 10, seed: int = 0,

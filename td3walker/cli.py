@@ -206,6 +206,8 @@ def cmd_presets(args) -> int:
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}")
         if c.algorithm.keep_successes_every > 1:
             tricks.append(f"stores 1 in {c.algorithm.keep_successes_every} episodes that do not fall")
+        if c.training.average_from:
+            tricks.append(f"weight average of the policies from {c.training.average_from:,} steps")
         print(f"{name:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
     return 0
 

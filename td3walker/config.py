@@ -72,6 +72,7 @@ class TrainingConfig:
     eval_episodes: int = 10
     checkpoint_every: int = 50_000  # env steps; 0 writes checkpoints only at the end
     chunk_size: int = 64  # env steps collected between two dispatches of the learner
+    average_from: int = 0  # env steps; > 0: keep average.safetensors, the weight average of the policies evaluated since
     preset: str = ""  # name of the preset this config came from, for the record
 
 
@@ -235,3 +236,4 @@ def validate(config: TD3Config) -> None:
     _check(tr.eval_episodes >= 1, "training.eval_episodes", ">= 1", tr.eval_episodes)
     _check(tr.checkpoint_every >= 0, "training.checkpoint_every", ">= 0", tr.checkpoint_every)
     _check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)
+    _check(tr.average_from >= 0, "training.average_from", ">= 0 (0: no average)", tr.average_from)

@@ -37,7 +37,7 @@ from td3walker.errors import CheckpointError, TD3WalkerError
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
-from td3walker.policy import BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy
+from td3walker.policy import AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_evaluated_policies
 
 CONFIG_NAME = "config.toml"
 
@@ -413,6 +413,9 @@ class _Loop:
         if self.best_eval is None or result.mean > self.best_eval:
             self.best_eval = result.mean
             policy.save(self.run_dir / BEST_NAME, eval_score=result.mean, eval_episodes=result.episodes)
+        average_from = self.config.training.average_from
+        if average_from and env_steps >= average_from:  # stochastic weight averaging, as `td3walker average`
+            average_evaluated_policies(self.run_dir, average_from).save(self.run_dir / AVERAGE_NAME)
 
     def drop_evaluation(self) -> None:
         """After an error or a second Ctrl-C: keep the evaluation in flight if it is done and

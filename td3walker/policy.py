@@ -152,3 +152,28 @@ def average_policies(policies: Sequence[Policy]) -> Policy:
     metadata = {k: v for k, v in latest.metadata.items() if k not in ("eval_score", "eval_episodes")}
     metadata.update(averaged_policies=len(policies), averaged_steps=steps)
     return Policy(layers, first.action_low, first.action_high, metadata)
+
+
+def evaluated_policy_files(run_dir: str | Path) -> dict[int, Path]:
+    """The policies a run evaluated during training, by env step: RUN_DIR/eval-policies/step-N.safetensors."""
+    folder = Path(run_dir) / EVAL_POLICIES
+    if not folder.is_dir():
+        raise PolicyFileError(f"{run_dir} has no {EVAL_POLICIES}/ folder (is it a run directory that evaluated?)")
+    files = {}
+    for path in folder.glob("step-*.safetensors"):
+        step = path.name[len("step-"):-len(".safetensors")]
+        if step.isdigit():
+            files[int(step)] = path
+    return dict(sorted(files.items()))
+
+
+def average_evaluated_policies(run_dir: str | Path, from_step: int = 0, to_step: int | None = None) -> Policy:
+    """``average_policies`` of the policies ``run_dir`` evaluated at env steps ``from_step`` to
+    ``to_step`` (both included; None: to the last)."""
+    files = evaluated_policy_files(run_dir)
+    chosen = [path for step, path in files.items() if step >= from_step and (to_step is None or step <= to_step)]
+    if not chosen:
+        have = f"steps {min(files)} to {max(files)}" if files else "none"
+        upto = "the last" if to_step is None else str(to_step)
+        raise PolicyFileError(f"{run_dir}: no evaluated policy from step {from_step} to {upto} (it has {have})")
+    return average_policies([load_policy_file(path) for path in chosen])

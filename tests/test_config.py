@@ -13,8 +13,8 @@ def test_presets_exist_and_differ_as_documented():
     assert hardcore.env.id == "BipedalWalkerHardcore-v3" and hardcore.algorithm.hidden_width == 190
     assert hardcore.env.fall_reward == -1.0 and hardcore.env.terminal_on_fall_only
     plus = TD3Config.preset("hardcore-plus")  # the faithful preset plus switches, nothing else changed
-    assert plus.override("algorithm.keep_successes_every", 1).override("training.preset", "hardcore") == hardcore
-    assert hardcore.algorithm.keep_successes_every == 1 and plus.algorithm.keep_successes_every == 5
+    assert plus.override("training.average_from", 0).override("training.preset", "hardcore") == hardcore
+    assert hardcore.training.average_from == 0 and plus.training.average_from == 1_000_000
     assert base.env.fall_reward == -100.0 and not base.env.terminal_on_fall_only
     assert base.noise.schedule == "constant"
     assert base.algorithm == walker.algorithm  # only the improvements differ

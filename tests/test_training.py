@@ -41,6 +41,19 @@ def test_learns_pendulum(tmp_path):
     assert final.mean > -400, f"Pendulum mean return {final.mean:.0f} after 8000 steps"
     evals = read_csv(tmp_path / "run" / "evaluations.csv")
     assert [row["env_steps"] for row in evals] == [4000, 8000]
+    assert not (tmp_path / "run" / "average.safetensors").exists()  # training.average_from is 0
+
+
+def test_average_from_keeps_the_weight_average_of_the_later_evaluated_policies(tmp_path):
+    config = pendulum_config(total_steps=2000, eval_every=500, eval_episodes=1, average_from=1000)
+    td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
+    averaged = td3walker.load_policy(tmp_path / "run" / "average.safetensors")
+    assert averaged.metadata["averaged_steps"] == [1000, 1500, 2000]
+    members = [td3walker.load_policy(tmp_path / "run" / "eval-policies" / f"step-{s}.safetensors") for s in (1000, 1500, 2000)]
+    for i, layer in enumerate(averaged.layers):
+        expected = np.mean([m.layers[i]["w"].astype(np.float64) for m in members], axis=0)
+        np.testing.assert_allclose(layer["w"], expected, rtol=1e-6, atol=1e-7)
+    assert not np.allclose(members[0].layers[0]["w"], members[2].layers[0]["w"])  # the members did differ
 
 
 def test_same_seed_same_run(tmp_path):
