@@ -38,3 +38,17 @@ def test_curve_report_reads_the_committed_hardcore_run():
     assert "350000" in row_250
     row_300 = next(line for line in out.splitlines() if line.startswith("| 300 "))
     assert row_300 == "| 300 | - | - | - | - |"
+
+
+def test_average_report_plays_single_and_averaged_policies(tmp_path):
+    import numpy as np
+    from test_policy import write_run_policies
+
+    write_run_policies(tmp_path, np.random.default_rng(8), (1000, 2000, 3000))
+    out = subprocess.run([sys.executable, str(BENCHMARKS / "average_report.py"), str(tmp_path), "--single", "1000",
+                          "--windows", "2000:3000", "--episodes", "1"], capture_output=True, text=True, check=True).stdout
+    rows = [line for line in out.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert [row.split(" | ")[0] for row in rows] == ["| step 1000 alone", "| average of 2 from 2000 to 3000"]
+    bad = subprocess.run([sys.executable, str(BENCHMARKS / "average_report.py"), str(tmp_path), "--single", "5"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "evaluated no policy at step 5" in bad.stderr

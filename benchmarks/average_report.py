@@ -1,0 +1,70 @@
+"""Weight averaging against single policies: one run's evaluated policies, averaged over
+windows of env steps, played on the same fresh episodes as single policies of that run.
+
+    python benchmarks/average_report.py runs/hardcore-seed0-lr3e-4 \
+        --windows 1000000:2000000 1000000:2775000 --single 1200000 --episodes 50
+
+Each window FROM:TO is ``td3walker average RUN_DIR --from-step FROM --to-step TO``; each
+``--single`` step is RUN_DIR/eval-policies/step-N.safetensors alone. Every policy plays the
+same ``--episodes`` deterministic episodes of the true reward, seeds ``--seed`` (default
+4,000,000: disjoint from training, the evaluations during training, ship_policy.py's selection
+and its card) and up. Prints one markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+REPORT_SEED = 4_000_000
+
+
+def window(text: str) -> tuple[int, int]:
+    try:
+        start, end = (int(part) for part in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FROM:TO env steps, got '{text}'") from None
+    if start > end:
+        raise argparse.ArgumentTypeError(f"FROM must be <= TO, got '{text}'")
+    return start, end
+
+
+def main() -> None:
+    import td3walker
+    from td3walker.policy import evaluated_policy_files
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--windows", type=window, nargs="+", default=[], metavar="FROM:TO")
+    parser.add_argument("--single", type=int, nargs="*", default=[], metavar="STEP",
+                        help="also play these evaluated policies alone")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=REPORT_SEED)
+    args = parser.parse_args()
+    if args.episodes < 1 or not (args.windows or args.single):
+        parser.error("give --windows or --single, and --episodes >= 1")
+
+    files = evaluated_policy_files(args.run_dir)
+    candidates = []
+    for step in args.single:
+        if step not in files:
+            parser.error(f"--single: {args.run_dir} evaluated no policy at step {step}")
+        candidates.append((f"step {step} alone", td3walker.load_policy(files[step])))
+    for start, end in args.windows:
+        averaged = td3walker.average(args.run_dir, start, end)
+        candidates.append((f"average of {averaged.metadata['averaged_policies']} from {start} to {end}", averaged))
+
+    print(f"{args.run_dir}: {args.episodes} episodes, seeds {args.seed}-{args.seed + args.episodes - 1}\n")
+    print("| policy | mean +- std | min | falls | goals |")
+    print("|---|---|---|---|---|")
+    for name, policy in candidates:
+        r = td3walker.evaluate(policy, episodes=args.episodes, seed=args.seed)
+        print(f"| {name} | {r.mean:.1f} +- {r.std:.1f} | {r.min:.1f} | {r.fall_rate:.0%} | {r.goal_rate:.0%} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
