@@ -52,3 +52,31 @@ def test_average_report_plays_single_and_averaged_policies(tmp_path):
     bad = subprocess.run([sys.executable, str(BENCHMARKS / "average_report.py"), str(tmp_path), "--single", "5"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "evaluated no policy at step 5" in bad.stderr
+
+
+def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
+    import numpy as np
+    from test_policy import write_run_policies
+
+    import td3walker
+
+    run = tmp_path / "run"
+    members = write_run_policies(run, np.random.default_rng(9), (1000, 2000, 3000))
+    members[3000].save(run / "policy.safetensors", steps_trained=3000, episodes_trained=30)
+    (run / "evaluations.csv").write_text(
+        "env_steps,episodes,mean,std,min,max,fall_rate,goal_rate,mean_length,wall_seconds\n"
+        + "".join(f"{s},{s // 100},-100,1,-101,-99,1,0,50,{s / 10}\n" for s in (1000, 2000, 3000)))
+    (run / "episodes.csv").write_text(
+        "episode,env_steps,return,training_return,length,fell,reached_goal,sigma,wall_seconds\n"
+        + "".join(f"{e},{e * 100},-100,-1,100,1,0,0.1,{e * 10}\n" for e in range(1, 31)))
+    out = tmp_path / "shipped"
+    subprocess.run([sys.executable, str(BENCHMARKS / "ship_policy.py"), str(run), "--name", "test-policy",
+                    "--command", "td3walker train ...", "--average", "2000:3000", "--episodes", "1",
+                    "--out-dir", str(out)], capture_output=True, text=True, check=True)
+    shipped = td3walker.load_policy(out / "test-policy.safetensors")
+    assert shipped.metadata["averaged_steps"] == [2000, 3000]
+    np.testing.assert_allclose(shipped.layers[0]["w"], (members[2000].layers[0]["w"] + members[3000].layers[0]["w"]) / 2,
+                               rtol=1e-6, atol=1e-6)
+    card = (out / "test-policy.md").read_text()
+    assert "the weight average of the 2 policies the run evaluated from 2000 to 3000 env steps" in card
+    assert (out / "test-policy.png").stat().st_size > 0
