@@ -20,17 +20,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from ship_policy import step_window  # noqa: E402  (benchmarks/ is on sys.path)
+
 REPORT_SEED = 4_000_000
-
-
-def window(text: str) -> tuple[int, int]:
-    try:
-        start, end = (int(part) for part in text.split(":"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected FROM:TO env steps, got '{text}'") from None
-    if start > end:
-        raise argparse.ArgumentTypeError(f"FROM must be <= TO, got '{text}'")
-    return start, end
 
 
 def main() -> None:
@@ -39,7 +31,7 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
-    parser.add_argument("--windows", type=window, nargs="+", default=[], metavar="FROM:TO")
+    parser.add_argument("--windows", type=step_window, nargs="+", default=[], metavar="FROM:TO")
     parser.add_argument("--single", type=int, nargs="*", default=[], metavar="STEP",
                         help="also play these evaluated policies alone")
     parser.add_argument("--episodes", type=int, default=50)

@@ -76,6 +76,7 @@ def main() -> None:
 
 def fresh_curve(run_dir: Path, evals: list[dict], episodes: int, every: int) -> None:
     import td3walker
+    from td3walker.policy import eval_policy_path
 
     if not evals:
         return
@@ -84,7 +85,7 @@ def fresh_curve(run_dir: Path, evals: list[dict], episodes: int, every: int) -> 
     print(f"\n| env steps | episodes | wall hours | evaluation in training | {episodes} fresh episodes | falls | goals |")
     print("|---|---|---|---|---|---|---|")
     for row in rows:
-        path = run_dir / "eval-policies" / f"step-{int(row['env_steps'])}.safetensors"
+        path = eval_policy_path(run_dir, int(row['env_steps']))
         if not path.exists():
             print(f"| {int(row['env_steps'])} | - | - | {row['mean']:.1f} | (no {path.name}) | - | - |")
             continue

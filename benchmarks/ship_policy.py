@@ -37,6 +37,17 @@ SELECT_SEED = 3_000_000
 THRESHOLDS = (250, 280, 300)
 
 
+def step_window(text: str) -> tuple[int, int]:
+    """argparse type for FROM:TO, a window of env steps with FROM <= TO."""
+    try:
+        start, end = (int(part) for part in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FROM:TO env steps, got '{text}'") from None
+    if start > end:
+        raise argparse.ArgumentTypeError(f"FROM must be <= TO, got '{text}'")
+    return start, end
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -65,6 +76,7 @@ def first_reaching(evals: list[dict], threshold: float) -> str:
 def main() -> None:
     import td3walker
     from td3walker.logs import read_csv
+    from td3walker.policy import eval_policy_path
     from td3walker.plots import plot_runs
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -76,7 +88,7 @@ def main() -> None:
     parser.add_argument("--select", type=int, default=0, metavar="K",
                         help="re-evaluate the K best evaluated policies and ship the best of them")
     parser.add_argument("--select-episodes", type=int, default=50)
-    parser.add_argument("--average", metavar="FROM:TO",
+    parser.add_argument("--average", type=step_window, metavar="FROM:TO",
                         help="ship the weight average of the policies evaluated from env step FROM to TO")
     parser.add_argument("--out-dir", type=Path, default=ROOT / "td3walker" / "policies",
                         help="where the policy, card and curve go (default: the package's policies)")
@@ -86,14 +98,7 @@ def main() -> None:
         parser.error("--select must be >= 0, --select-episodes and --episodes >= 1")
     if args.average and args.select:
         parser.error("--average and --select choose the policy in two different ways: give one")
-    window = None
-    if args.average:
-        try:
-            window = tuple(int(part) for part in args.average.split(":"))
-            if len(window) != 2 or window[0] > window[1]:
-                raise ValueError
-        except ValueError:
-            parser.error(f"--average: expected FROM:TO env steps with FROM <= TO, got '{args.average}'")
+    window = args.average
     run = args.run_dir
     evals = read_csv(run / "evaluations.csv")
     episodes = read_csv(run / "episodes.csv")
@@ -103,7 +108,7 @@ def main() -> None:
         ranked = sorted(evals, key=lambda row: row["mean"], reverse=True)[:args.select]
         scores = []
         for row in ranked:
-            path = run / "eval-policies" / f"step-{int(row['env_steps'])}.safetensors"
+            path = eval_policy_path(run, int(row['env_steps']))
             if not path.exists():
                 parser.error(f"--select: {path} is missing (runs keep every evaluated policy in eval-policies/)")
             again = td3walker.evaluate(path, episodes=args.select_episodes, seed=SELECT_SEED)

@@ -37,7 +37,8 @@ from td3walker.errors import CheckpointError, TD3WalkerError
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
-from td3walker.policy import AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_evaluated_policies
+from td3walker.policy import (AVERAGE_NAME, BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies,
+                              eval_policy_path)
 
 CONFIG_NAME = "config.toml"
 
@@ -408,7 +409,7 @@ class _Loop:
                                 "mean_length": result.mean_length,
                                 "wall_seconds": wall_seconds})  # when the score was known
         # every evaluated policy is kept, so that the best can be chosen later on more episodes
-        policy.save(self.run_dir / EVAL_POLICIES / f"step-{env_steps}.safetensors",
+        policy.save(eval_policy_path(self.run_dir, env_steps),
                     eval_score=result.mean, eval_episodes=result.episodes)
         if self.best_eval is None or result.mean > self.best_eval:
             self.best_eval = result.mean

@@ -154,6 +154,11 @@ def average_policies(policies: Sequence[Policy]) -> Policy:
     return Policy(layers, first.action_low, first.action_high, metadata)
 
 
+def eval_policy_path(run_dir: str | Path, step: int) -> Path:
+    """Where a run keeps the policy it evaluated at env step ``step``."""
+    return Path(run_dir) / EVAL_POLICIES / f"step-{step}.safetensors"
+
+
 def evaluated_policy_files(run_dir: str | Path) -> dict[int, Path]:
     """The policies a run evaluated during training, by env step: RUN_DIR/eval-policies/step-N.safetensors."""
     folder = Path(run_dir) / EVAL_POLICIES
