@@ -51,6 +51,13 @@ class AlgorithmConfig:
     # Store every episode that ends in a fall and one in N of the others (1: store all).
     # Published hardcore solvers (TD3-FORK) keep failures over successes 5:1.
     keep_successes_every: int = 1
+    # > 0: FORK (Wei & Ying 2021, as TD3-FORK's hardcore solver): a learned one-step dynamics
+    # model (two hidden layers of this width), and the actor also ascends Q1 at the states it
+    # predicts one and two steps ahead (0: off, plain TD3).
+    fork_model_width: int = 0
+    # FORK's weight of those terms: 1 - (mean true return of the last 100 episodes) / this,
+    # clipped to [0, 1], so it fades out as the walker nears this score.
+    fork_fade_return: float = 300.0
 
 
 @dataclass(frozen=True)
@@ -225,6 +232,9 @@ def validate(config: TD3Config) -> None:
     _check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
     _check(alg.keep_successes_every >= 1, "algorithm.keep_successes_every", ">= 1 (1 stores every episode)",
            alg.keep_successes_every)
+    _check(alg.fork_model_width >= 0, "algorithm.fork_model_width", ">= 0 (0: no FORK)", alg.fork_model_width)
+    _check(alg.fork_fade_return > 0 and math.isfinite(alg.fork_fade_return), "algorithm.fork_fade_return",
+           "a positive number", alg.fork_fade_return)
     _check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     _check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)

@@ -72,7 +72,15 @@ def spec_from_config(config: TD3Config, obs_dim: int, act_dim: int, low: np.ndar
     return td3.TD3Spec(obs_dim, act_dim, tuple(map(float, low)), tuple(map(float, high)), width=a.hidden_width,
                        depth=a.hidden_depth, gamma=a.gamma, tau=a.tau, actor_lr=a.actor_lr, critic_lr=a.critic_lr,
                        batch_size=a.batch_size, target_noise=a.target_noise, target_noise_clip=a.target_noise_clip,
-                       policy_delay=a.policy_delay)
+                       policy_delay=a.policy_delay, fork_width=a.fork_model_width)
+
+
+def fork_weight(recent_returns, fade_return: float) -> float:
+    """FORK's weight: 1 - (mean of ``recent_returns``) / ``fade_return``, clipped to [0, 1]
+    (1 before any episode ended), as TD3-FORK's hardcore solver."""
+    if not recent_returns:
+        return 1.0
+    return float(1.0 - np.clip(np.mean(recent_returns) / fade_return, 0.0, 1.0))
 
 
 def updates_due(config: TD3Config, env_steps: int) -> int:
@@ -169,6 +177,7 @@ class _Loop:
         self.ep_return = self.ep_training_return = 0.0
         self.ep_length = 0
         self.last_return: float | None = None
+        self.recent_returns: deque[float] = deque(maxlen=100)  # true returns, for FORK's weight
         self.actor: Policy | None = None  # the exploring actor: one chunk of updates behind the learner
         # how the current episode began and what it did, so a resumed run can replay it exactly
         self.episode_reset: dict = {}
@@ -197,6 +206,7 @@ class _Loop:
         for key in ("env_steps", "episodes", "learning_episodes", "updates_dispatched", "best_eval",
                     "ep_return", "ep_training_return", "ep_length", "last_return"):
             setattr(self, key, loop[key])
+        self.recent_returns.extend(loop.get("recent_returns", []))
         self.successes_seen = loop.get("successes_seen", 0)
         self.episodes_stored = loop.get("episodes_stored", 0)
         self.rows_stored = int(self.replay.size)
@@ -288,6 +298,7 @@ class _Loop:
         if self.env_steps > self.config.algorithm.learning_starts:
             self.learning_episodes += 1
         self.last_return = self.ep_return
+        self.recent_returns.append(self.ep_return)
         self.ep_return = self.ep_training_return = 0.0
         self.ep_length = 0
         self.reset_env()
@@ -318,7 +329,9 @@ class _Loop:
                         self.updates_dispatched, n_updates = self.updates_dispatched + n_updates, 0
                     if n_updates and self.learning_start is None:
                         self.learning_start = (time.perf_counter(), before)
-                    self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n_new, n_updates)
+                    weight = np.float32(fork_weight(self.recent_returns, self.config.algorithm.fork_fade_return))
+                    self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n_new, n_updates,
+                                                                  weight)
                     self.updates_dispatched += n_updates
                     pending_metrics = metrics if n_updates else None
                     paused = time.perf_counter()
@@ -380,9 +393,12 @@ class _Loop:
                 "eval_score": self.last_eval.mean if self.last_eval else None}
 
     def log_learner(self, metrics: td3.Metrics) -> None:
-        self.logger.scalars(self.env_steps, {"losses/critic": float(metrics.critic_loss),
-                                             "losses/actor": float(metrics.actor_loss),
-                                             "losses/q1_mean": float(metrics.q_mean)})
+        scalars = {"losses/critic": float(metrics.critic_loss), "losses/actor": float(metrics.actor_loss),
+                   "losses/q1_mean": float(metrics.q_mean)}
+        if self.spec.fork_width:
+            scalars["losses/fork_model"] = float(metrics.model_loss)
+            scalars["fork/weight"] = fork_weight(self.recent_returns, self.config.algorithm.fork_fade_return)
+        self.logger.scalars(self.env_steps, scalars)
 
     def start_evaluation(self) -> None:
         """Evaluate the current actor in the background (after collecting the previous result)."""
@@ -444,6 +460,7 @@ class _Loop:
                 "ep_length": self.ep_length, "last_return": self.last_return,
                 "numpy_rng": self.rng.bit_generator.state, "episode_reset": self.episode_reset,
                 "successes_seen": self.successes_seen, "episodes_stored": self.episodes_stored,
+                "recent_returns": list(self.recent_returns),
                 "wall_seconds": time.perf_counter() - self.wall_start}
 
     def loop_arrays(self) -> dict[str, np.ndarray]:

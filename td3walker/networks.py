@@ -41,6 +41,11 @@ def critic_sizes(obs_dim: int, act_dim: int, width: int, depth: int) -> list[int
     return [obs_dim + act_dim] + [width] * depth + [1]
 
 
+def model_sizes(obs_dim: int, act_dim: int, width: int) -> list[int]:
+    """FORK's dynamics model: (s, a) -> s', two hidden layers."""
+    return [obs_dim + act_dim, width, width, obs_dim]
+
+
 def init_actor(key, obs_dim, act_dim, width, depth) -> Params:
     return init_mlp(key, actor_sizes(obs_dim, act_dim, width, depth))
 

@@ -39,6 +39,7 @@ class TD3Spec:
     target_noise: float = 0.2
     target_noise_clip: float = 0.5
     policy_delay: int = 2
+    fork_width: int = 0  # > 0: FORK's dynamics model, two hidden layers of this width (see fork_actor_loss)
 
     @property
     def scale(self) -> np.ndarray:
@@ -47,6 +48,14 @@ class TD3Spec:
     @property
     def offset(self) -> np.ndarray:
         return (np.asarray(self.action_high, np.float32) + np.asarray(self.action_low, np.float32)) / 2
+
+
+class ForkState(NamedTuple):
+    """FORK's learned one-step dynamics model s' ~ F(s, a), its Adam state and its latest loss."""
+
+    model: Params
+    model_opt: optax.OptState
+    model_loss: jax.Array
 
 
 class LearnerState(NamedTuple):
@@ -59,16 +68,22 @@ class LearnerState(NamedTuple):
     key: jax.Array
     updates: jax.Array  # critic updates done
     actor_updates: jax.Array  # actor (and target) updates done
+    fork: ForkState | None = None  # only with spec.fork_width > 0
 
 
 class Metrics(NamedTuple):
     critic_loss: jax.Array  # mean over the chunk's updates
     actor_loss: jax.Array  # mean over the chunk's actor updates (0 if none)
     q_mean: jax.Array  # mean Q1(s, a) over the chunk's batches
+    model_loss: jax.Array  # FORK: mean dynamics-model loss over the chunk's updates (0 without FORK)
 
 
 def optimisers(spec: TD3Spec) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
     return optax.adam(spec.actor_lr), optax.adam(spec.critic_lr)
+
+
+def model_optimiser(spec: TD3Spec) -> optax.GradientTransformation:
+    return optax.adam(spec.critic_lr)  # TD3-FORK: the model learns at the critic's rate
 
 
 @partial(jax.jit, static_argnums=0)  # one compile instead of dozens of small eager ones
@@ -78,8 +93,13 @@ def init(spec: TD3Spec, key: jax.Array) -> LearnerState:
     critic = networks.init_twin_critic(ckey, spec.obs_dim, spec.act_dim, spec.width, spec.depth)
     actor_tx, critic_tx = optimisers(spec)
     copy = lambda tree: jax.tree.map(jnp.array, tree)  # noqa: E731  targets start equal, own buffers
+    fork = None
+    if spec.fork_width:  # its own key, so the actor and critics start as without FORK
+        model = networks.init_mlp(jax.random.fold_in(ckey, 1), networks.model_sizes(
+            spec.obs_dim, spec.act_dim, spec.fork_width))
+        fork = ForkState(model, model_optimiser(spec).init(model), jnp.float32(jnp.inf))
     return LearnerState(actor, critic, copy(actor), copy(critic), actor_tx.init(actor),
-                        critic_tx.init(critic), key, jnp.int32(0), jnp.int32(0))
+                        critic_tx.init(critic), key, jnp.int32(0), jnp.int32(0), fork)
 
 
 # -- the equations --------------------------------------------------------------------
@@ -117,6 +137,40 @@ def actor_loss(spec: TD3Spec, actor: Params, critic: Params, obs) -> jax.Array:
     return -networks.single_critic_apply(critic, 0, obs, action).mean()
 
 
+# -- FORK (Wei & Ying 2021), as in TD3-FORK's BipedalWalkerHardcore solver; off by default --
+
+FORK_MODEL_GATE = 0.02  # the model's terms count only once its loss is below this (TD3-FORK's solver)
+
+
+def model_loss(model: Params, obs, action, next_obs, terminal) -> jax.Array:
+    """Mean squared error of the model's next state F(s, a) to s', over the transitions that
+    do not end the episode by a fall (terminal ones are masked out, as in TD3-FORK)."""
+    live = (1.0 - terminal)[:, None]
+    predicted = networks.mlp(model, jnp.concatenate([obs, action], axis=-1))
+    return (((predicted - next_obs) * live) ** 2).mean()
+
+
+def fork_actor_loss(spec: TD3Spec, actor: Params, critic: Params, model: Params, obs, weight) -> jax.Array:
+    """Eq. (4) plus FORK's forward-looking terms: the actor also ascends Q1 at the states the
+    model predicts one and two steps ahead under the actor, s1 = F(s, mu(s)) and
+    s2 = F(s1, mu(s1)), with weights ``weight`` and ``weight / 2``. The predicted states are
+    held fixed, so the gradient reaches the actor through its actions at them only."""
+    scale, offset = jnp.asarray(spec.scale), jnp.asarray(spec.offset)
+    terms = []
+    for step in range(3):
+        action = networks.actor_apply(actor, obs, scale, offset)
+        terms.append(networks.single_critic_apply(critic, 0, obs, action).mean())
+        if step < 2:
+            obs = jax.lax.stop_gradient(networks.mlp(model, jnp.concatenate([obs, action], axis=-1)))
+    return -(terms[0] + weight * (terms[1] + 0.5 * terms[2]))
+
+
+def model_update(spec: TD3Spec, fork: ForkState, batch: replay_lib.Batch) -> ForkState:
+    loss, grads = jax.value_and_grad(model_loss)(fork.model, batch.obs, batch.action, batch.next_obs, batch.terminal)
+    updates, model_opt = model_optimiser(spec).update(grads, fork.model_opt, fork.model)
+    return ForkState(optax.apply_updates(fork.model, updates), model_opt, loss)
+
+
 def polyak(online: Params, target: Params, tau: float) -> Params:
     """Eqs. (5)-(6): theta' <- tau * theta + (1 - tau) * theta'."""
     return jax.tree.map(lambda o, t: tau * o + (1.0 - tau) * t, online, target)
@@ -134,13 +188,20 @@ def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, e
         state.critic, batch.obs, batch.action, jax.lax.stop_gradient(y))
     updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
     critic = optax.apply_updates(state.critic, updates)
-    return state._replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1), loss, q_mean
+    fork = None if state.fork is None else model_update(spec, state.fork, batch)  # FORK: the model learns too
+    return state._replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1, fork=fork), loss, q_mean
 
 
-def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch):
-    """Eq. (4) for the actor, then eqs. (5)-(6) for all three targets."""
+def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, fork_weight=0.0):
+    """Eq. (4) for the actor (with FORK: ``fork_actor_loss`` at ``fork_weight``, once the
+    model is good enough), then eqs. (5)-(6) for all three targets."""
     actor_tx, _ = optimisers(spec)
-    loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs)
+    if state.fork is None:
+        loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs)
+    else:
+        weight = jnp.where(state.fork.model_loss < FORK_MODEL_GATE, fork_weight, 0.0)
+        loss, grads = jax.value_and_grad(fork_actor_loss, argnums=1)(
+            spec, state.actor, state.critic, state.fork.model, batch.obs, weight)
     updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
     actor = optax.apply_updates(state.actor, updates)
     return state._replace(
@@ -151,21 +212,26 @@ def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_li
     ), loss
 
 
-def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array):
+def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array, fork_weight=0.0):
     """One critic update (``eps``: its smoothing noise); every ``policy_delay``-th one is
     followed by the actor and target updates. Returns (state, (critic_loss, actor_loss,
     q1_mean, did_actor))."""
     state, c_loss, q_mean = critic_update(spec, state, batch, eps)
     do_actor = state.updates % spec.policy_delay == 0
-    state, a_loss = jax.lax.cond(do_actor, lambda s: actor_and_target_update(spec, s, batch),
+    state, a_loss = jax.lax.cond(do_actor, lambda s: actor_and_target_update(spec, s, batch, fork_weight),
                                  lambda s: (s, jnp.float32(0.0)), state)
     return state, (c_loss, a_loss, q_mean, do_actor)
+
+
+def _model_loss(state: LearnerState) -> jax.Array:
+    return jnp.float32(0.0) if state.fork is None else state.fork.model_loss
 
 
 UNROLL_MAX_DELAY = 4  # larger delays take the per-update loop (an unrolled group would be long to compile)
 
 
-def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, count: jax.Array, max_count: int):
+def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, count: jax.Array, max_count: int,
+                fork_weight=0.0):
     """``count`` updates (a traced number, so no recompile when it changes; at most the static
     ``max_count``), each on a fresh uniform batch. The random numbers of all ``max_count``
     updates (batch indices, smoothing noise) are drawn up front in two batched calls: the
@@ -174,7 +240,8 @@ def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, c
     The updates are the same sequence as ``update`` applied ``count`` times. For speed, the
     loop body is a whole group of ``policy_delay`` critic updates followed by the actor's,
     unrolled and with no branch; the updates before the counter reaches a multiple of the
-    delay, and those left after the last whole group, take ``update`` one at a time."""
+    delay, and those left after the last whole group, take ``update`` one at a time.
+    ``fork_weight``: FORK's weight for every actor update of the chunk (without FORK, unused)."""
     key, sample_key, noise_key = jax.random.split(state.key, 3)
     indices = replay_lib.sample_indices(replay, sample_key, (max_count, spec.batch_size))
     eps = smoothing_noise(spec, noise_key, (max_count, spec.batch_size, spec.act_dim))
@@ -183,20 +250,22 @@ def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, c
 
     def one(i, carry):
         state, sums = carry
-        state, (c_loss, a_loss, q, did_actor) = update(spec, state, replay_lib.gather(replay, indices[i]), eps[i])
-        return state, (sums[0] + c_loss, sums[1] + a_loss, sums[2] + q, sums[3] + did_actor)
+        state, (c_loss, a_loss, q, did_actor) = update(spec, state, replay_lib.gather(replay, indices[i]), eps[i],
+                                                       fork_weight)
+        return state, (sums[0] + c_loss, sums[1] + a_loss, sums[2] + q, sums[3] + did_actor,
+                       sums[4] + _model_loss(state))
 
     def group(first, carry):
-        state, (c_sum, a_sum, q_sum, n_actor) = carry
+        state, (c_sum, a_sum, q_sum, n_actor, m_sum) = carry
         for j in range(delay):
             batch = replay_lib.gather(replay, indices[first + j])
             state, c_loss, q = critic_update(spec, state, batch, eps[first + j])
-            c_sum, q_sum = c_sum + c_loss, q_sum + q
-        state, a_loss = actor_and_target_update(spec, state, batch)  # on the last critic update's batch
-        return state, (c_sum, a_sum + a_loss, q_sum, n_actor + 1.0)
+            c_sum, q_sum, m_sum = c_sum + c_loss, q_sum + q, m_sum + _model_loss(state)
+        state, a_loss = actor_and_target_update(spec, state, batch, fork_weight)  # on the last critic update's batch
+        return state, (c_sum, a_sum + a_loss, q_sum, n_actor + 1.0, m_sum)
 
     zero = jnp.float32(0.0)
-    carry = (state._replace(key=key), (zero, zero, zero, zero))
+    carry = (state._replace(key=key), (zero, zero, zero, zero, zero))
     if delay > UNROLL_MAX_DELAY:
         carry = jax.lax.fori_loop(0, count, one, carry)
     else:
@@ -205,19 +274,19 @@ def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, c
         carry = jax.lax.fori_loop(0, head, one, carry)
         carry = jax.lax.fori_loop(0, groups, lambda g, c: group(head + g * delay, c), carry)
         carry = jax.lax.fori_loop(head + groups * delay, count, one, carry)
-    state, (c_sum, a_sum, q_sum, n_actor) = carry
+    state, (c_sum, a_sum, q_sum, n_actor, m_sum) = carry
     n = jnp.maximum(count, 1).astype(jnp.float32)
-    return state, Metrics(c_sum / n, a_sum / jnp.maximum(n_actor, 1.0), q_sum / n)
+    return state, Metrics(c_sum / n, a_sum / jnp.maximum(n_actor, 1.0), q_sum / n, m_sum / n)
 
 
 def make_learn(spec: TD3Spec, max_updates: int):
     """The jitted step the loop dispatches once a chunk: add ``n_new`` transitions of
-    ``chunk`` to the buffer, then run ``n_updates`` (<= ``max_updates``) updates. State and
-    buffer are donated."""
+    ``chunk`` to the buffer, then run ``n_updates`` (<= ``max_updates``) updates (FORK's
+    actor updates at ``fork_weight``). State and buffer are donated."""
 
-    def learn(state, replay, chunk, n_new, n_updates):
+    def learn(state, replay, chunk, n_new, n_updates, fork_weight=0.0):
         replay = replay_lib.add(replay, chunk, n_new)
-        state, metrics = run_updates(spec, state, replay, n_updates, max_updates)
+        state, metrics = run_updates(spec, state, replay, n_updates, max_updates, fork_weight)
         return state, replay, metrics
 
     return jax.jit(learn, donate_argnums=(0, 1))

@@ -14,11 +14,11 @@ from td3walker.cli import main
 from td3walker.errors import CheckpointError
 
 
-def config(keep_successes_every=1):
+def config(keep_successes_every=1, fork_model_width=0):
     return TD3Config.from_dict({
         "env": {"id": "Pendulum-v1"},
         "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 10_000,
-                      "keep_successes_every": keep_successes_every},
+                      "keep_successes_every": keep_successes_every, "fork_model_width": fork_model_width},
         "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9},
         "training": {"total_steps": 5000, "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 0,
                      "chunk_size": 50},
@@ -36,13 +36,16 @@ def read_checkpoint(run_dir):
     return load_file(str(path)), loop
 
 
-@pytest.mark.parametrize("keep_successes_every", [1, 3])  # 3: episodes wait on the host before the buffer
-def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_successes_every):
-    straight = td3walker.train(config(keep_successes_every), tmp_path / "straight", tensorboard=False)
+# keep_successes_every 3: episodes wait on the host before the buffer; fork_model_width 16: FORK's
+# model, its optimiser and the recent returns that set its weight are restored too
+@pytest.mark.parametrize("keep_successes_every, fork_model_width", [(1, 0), (3, 0), (1, 16)])
+def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_successes_every, fork_model_width):
+    straight = td3walker.train(config(keep_successes_every, fork_model_width), tmp_path / "straight",
+                               tensorboard=False)
     assert not straight.interrupted
 
     config_file = tmp_path / "config.toml"
-    config_file.write_text(config(keep_successes_every).to_toml())
+    config_file.write_text(config(keep_successes_every, fork_model_width).to_toml())
     run_dir = tmp_path / "interrupted"
     proc = subprocess.Popen([sys.executable, "-m", "td3walker.cli", "train", "--config", str(config_file),
                              "--run-dir", str(run_dir), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
