@@ -16,6 +16,8 @@ every 10k steps):
 - fall-only / terminal-only / noise-only: the baseline plus one improvement.
 - walker-actor-lr-3e-4 / walker-fall-10: `walker` with the actor's learning rate at 3e-4
   (reference TD3) or a fall reward of -10: candidate fixes for the reward cliff.
+- walker-quick: `walker` with learning from 2k env steps (not 10k) and the exploration noise
+  decayed by 60k steps (not 150k): a candidate for solving in fewer steps.
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -46,6 +48,8 @@ VARIANTS = {
     # candidate fixes for the reward cliff (evaluations that drop after the first >= 300)
     "walker-actor-lr-3e-4": ("walker", ["algorithm.actor_lr=3e-4"]),
     "walker-fall-10": ("walker", ["env.fall_reward=-10.0"]),
+    # a candidate for a shorter time to solve
+    "walker-quick": ("walker", ["algorithm.learning_starts=2000", "noise.decay_steps=60000"]),
 }
 
 
