@@ -319,7 +319,7 @@ class _Loop:
                     chunk, n_new = self.collect(n, self.actor)
                     self.actor = self.policy()  # waits for the chunk in flight; one chunk old from here on
                     if pending_metrics is not None:
-                        self.log_learner(pending_metrics)
+                        self.log_learner(*pending_metrics)
                     n_updates = updates_due(self.config, self.env_steps) - self.updates_dispatched
                     if not 0 <= n_updates <= self.max_updates:  # cannot happen: updates_due grows by <= this
                         raise TD3WalkerError(f"internal error: {n_updates} updates due for one chunk "
@@ -333,7 +333,7 @@ class _Loop:
                     self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n_new, n_updates,
                                                                   weight)
                     self.updates_dispatched += n_updates
-                    pending_metrics = metrics if n_updates else None
+                    pending_metrics = (metrics, weight) if n_updates else None
                     paused = time.perf_counter()
                     if t.eval_every and self.env_steps % t.eval_every == 0:
                         self.start_evaluation()
@@ -392,12 +392,12 @@ class _Loop:
                 "seed": self.config.training.seed,
                 "eval_score": self.last_eval.mean if self.last_eval else None}
 
-    def log_learner(self, metrics: td3.Metrics) -> None:
+    def log_learner(self, metrics: td3.Metrics, weight: float) -> None:
         scalars = {"losses/critic": float(metrics.critic_loss), "losses/actor": float(metrics.actor_loss),
                    "losses/q1_mean": float(metrics.q_mean)}
-        if self.spec.fork_width:
+        if self.spec.fork_width:  # the model's loss and the weight its chunk was given
             scalars["losses/fork_model"] = float(metrics.model_loss)
-            scalars["fork/weight"] = fork_weight(self.recent_returns, self.config.algorithm.fork_fade_return)
+            scalars["fork/weight"] = float(weight)
         self.logger.scalars(self.env_steps, scalars)
 
     def start_evaluation(self) -> None:

@@ -137,14 +137,33 @@ def test_fork_config_is_checked():
         TD3Config.from_dict({"algorithm": {"fork_fade_return": 0}})
 
 
-def test_a_fork_run_checkpoints_its_model(tmp_path):
+def tensorboard_tags(run_dir):
+    """Scalar tags in a run's TensorBoard events (TFRecord framing, tensorboardX's Event proto)."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    tags = set()
+    for path in (run_dir / "tb").iterdir():
+        data = path.read_bytes()
+        at = 0
+        while at + 12 <= len(data):
+            (length,) = struct.unpack("<Q", data[at:at + 8])
+            event = event_pb2.Event.FromString(data[at + 12:at + 12 + length])
+            tags.update(value.tag for value in event.summary.value)
+            at += 12 + length + 4
+    return tags
+
+
+def test_a_fork_run_checkpoints_and_logs_its_model(tmp_path):
     config = TD3Config.from_dict({
         "env": {"id": "Pendulum-v1"},
         "algorithm": {"hidden_width": 32, "learning_starts": 300, "batch_size": 64, "fork_model_width": 32},
         "training": {"total_steps": 1200, "eval_every": 0, "checkpoint_every": 0},
     })
-    result = td3walker.train(config, tmp_path / "run", tensorboard=False)
+    result = td3walker.train(config, tmp_path / "run", tensorboard=True)
     assert result.updates == 900 and result.actor_updates == 450
+    assert {"losses/fork_model", "fork/weight", "losses/critic"} <= tensorboard_tags(tmp_path / "run")
     from safetensors.numpy import load_file
 
     stored = load_file(str(tmp_path / "run" / "checkpoint.safetensors"))
