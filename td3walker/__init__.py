@@ -3,7 +3,9 @@
 The public API:
 
 - ``TD3Config``: the configuration (``TD3Config.preset("walker")``, ``.override(key, value)``).
-- ``train(config, run_dir=None) -> RunResult``; ``resume(run_dir)`` continues a run.
+- ``train(config, run_dir=None) -> RunResult``; ``resume(run_dir)`` continues a run;
+  ``branch(run_dir, new_dir, {"section.key": value})`` continues it in a new directory with
+  some settings changed (a fine-tune).
 - ``evaluate(policy, env_id=None, episodes=10, seed=0) -> EvalResult``: deterministic,
   on the unmodified env and its true reward.
 - ``load_policy(path) -> Policy``: a policy file or a run directory.
@@ -12,9 +14,9 @@ The public API:
 - ``Policy``: ``policy(obs)`` gives float32 actions, numpy only.
 """
 
-from td3walker.api import average, evaluate, load_policy, resume, train
+from td3walker.api import average, branch, evaluate, load_policy, resume, train
 from td3walker.config import TD3Config
 from td3walker.policy import Policy
 
-__all__ = ["TD3Config", "train", "resume", "evaluate", "load_policy", "average", "Policy"]
+__all__ = ["TD3Config", "train", "resume", "branch", "evaluate", "load_policy", "average", "Policy"]
 __version__ = "0.1.0"

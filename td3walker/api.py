@@ -34,6 +34,16 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
     return resume_loop(run_dir, total_steps, progress, tensorboard)
 
 
+def branch(source: str | Path, run_dir: str | Path, changes: dict[str, object] | None = None,
+           config_file: str | Path | None = None, progress: bool = False, tensorboard: bool = True) -> RunResult:
+    """Continue ``source`` from its last checkpoint in the new directory ``run_dir`` with some
+    settings changed, e.g. ``{"algorithm.actor_lr": 3e-4, "training.total_steps": 3_000_000}``;
+    ``source`` is left as it is."""
+    from td3walker.loop import branch as branch_loop
+
+    return branch_loop(source, run_dir, list((changes or {}).items()), config_file, progress, tensorboard)
+
+
 SHIPPED_POLICIES = {
     "BipedalWalker-v3": "bipedalwalker-v3.safetensors",
     "BipedalWalkerHardcore-v3": "bipedalwalkerhardcore-v3.safetensors",

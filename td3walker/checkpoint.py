@@ -55,18 +55,7 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
     """Read a checkpoint into the structure of ``template`` (a freshly initialised learner of
     the same config); every array's name and shape must match. Returns (learner, replay,
     loop metadata, loop arrays)."""
-    from safetensors import SafetensorError, safe_open
-
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
-    try:
-        with safe_open(str(path), framework="numpy") as f:
-            meta = json.loads((f.metadata() or {})["td3walker"])
-            tensors = {name: f.get_tensor(name) for name in f.keys()}
-    except (SafetensorError, OSError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({exc})") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a td3walker checkpoint (format {meta.get('format')!r})")
+    meta, tensors = _read(path, with_arrays=True)
     if meta["replay_capacity"] != capacity:
         raise CheckpointError(f"{path}: replay capacity {meta['replay_capacity']} differs from the config's {capacity}")
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
@@ -89,6 +78,27 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
             arrays[name] = stored
     loop_arrays = {name[len("loop."):]: value for name, value in tensors.items() if name.startswith("loop.")}
     return state, replay_lib.from_numpy(arrays), meta["loop"], loop_arrays
+
+
+def read_loop_state(path: Path) -> dict:
+    """The loop's JSON state of a checkpoint (env steps, episodes, ...), without its arrays."""
+    return _read(path, with_arrays=False)[0]["loop"]
+
+
+def _read(path: Path, with_arrays: bool) -> tuple[dict, dict[str, np.ndarray]]:
+    from safetensors import SafetensorError, safe_open
+
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            meta = json.loads((f.metadata() or {})["td3walker"])
+            tensors = {name: f.get_tensor(name) for name in f.keys()} if with_arrays else {}
+    except (SafetensorError, OSError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a td3walker checkpoint (format {meta.get('format')!r})")
+    return meta, tensors
 
 
 def _replay_dims(state: LearnerState) -> tuple[int, int]:

@@ -54,7 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="evaluate every N env steps; 0 turns evaluation off (training.eval_every)")
     train.add_argument("--run-dir", metavar="DIR", help="where the run is written (default: runs/NAME-seedS-TIME)")
     train.add_argument("--resume", metavar="RUN_DIR",
-                       help="continue this run from its last checkpoint (only --steps may change it)")
+                       help="continue this run from its last checkpoint (only --steps may change it); "
+                       "with --run-dir, continue it there instead, where --config, --set, --steps and "
+                       "--eval-every may change its settings (a branch; RUN_DIR is left as it is)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
 
     evaluate = sub.add_parser("evaluate", help="evaluate a policy on the true reward",
@@ -98,17 +100,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_train(args) -> int:
-    from td3walker.api import resume, train
+    from td3walker.api import branch, resume, train
     from td3walker.config import TD3Config, parse_override
 
+    if args.resume and args.run_dir:  # a branch: the run goes on in a new directory, settings may change
+        if args.preset or args.seed is not None:
+            raise TD3WalkerError("--resume with --run-dir branches a run: its preset and seed stay; "
+                                 f"drop {'--preset' if args.preset else '--seed'}")
+        changes = [parse_override(text) for text in args.overrides]
+        changes += [(key, value) for key, value in (("training.total_steps", args.steps),
+                                                    ("training.eval_every", args.eval_every)) if value is not None]
+        return _report(branch(args.resume, args.run_dir, dict(changes), args.config, progress=not args.quiet))
     if args.resume:
         given = [flag for flag, value in (("--config", args.config), ("--set", args.overrides), ("--seed", args.seed),
-                                          ("--eval-every", args.eval_every), ("--run-dir", args.run_dir))
-                 if value not in (None, [])]
+                                          ("--eval-every", args.eval_every)) if value not in (None, [])]
         if args.preset:
             given.insert(0, "--preset")
         if given:
-            raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(given)}")
+            raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(given)}, "
+                                 f"or add --run-dir NEW_DIR to branch it with other settings")
         return _report(resume(args.resume, args.steps, progress=not args.quiet))
     config = TD3Config.preset(args.preset or "walker")
     if args.config:

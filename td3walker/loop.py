@@ -15,8 +15,10 @@ then written like at the end of a run, and ``RunResult.interrupted`` is set.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -37,10 +39,14 @@ from td3walker.errors import CheckpointError, TD3WalkerError
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
-from td3walker.policy import (AVERAGE_NAME, BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies,
-                              eval_policy_path)
+from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_evaluated_policies,
+                              eval_policy_path, evaluated_policy_files)
 
 CONFIG_NAME = "config.toml"
+BRANCH_NAME = "branch.json"  # in a branched run: where it came from and what changed
+# settings a branch cannot change: they fix the arrays in the checkpoint, or the task itself
+BRANCH_FIXED = ("env.id", "algorithm.hidden_width", "algorithm.hidden_depth", "algorithm.replay_size",
+                "algorithm.fork_model_width", "algorithm.keep_successes_every", "training.seed")
 
 
 @dataclass
@@ -148,6 +154,42 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
     return loop.run()
 
 
+def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, object]] | None = None,
+           config_file: str | Path | None = None, progress: bool = False, tensorboard: bool = True) -> RunResult:
+    """Continue the run in ``source`` from its last checkpoint in a new directory ``run_dir``,
+    with ``config_file`` merged over its settings and then each ``(key, value)`` of ``changes``
+    (a fine-tune: another learning rate, fall reward, noise or budget). ``source`` is left
+    as it is; ``run_dir`` gets a copy of its checkpoint, CSV logs and evaluated policies (not
+    its TensorBoard events: TensorBoard shows the branch beside its source), and
+    ``branch.json`` saying where it came from and what changed."""
+    source, run_dir = Path(source), Path(run_dir)
+    if not (source / CONFIG_NAME).is_file():
+        raise CheckpointError(f"{source} is not a run directory (no {CONFIG_NAME})")
+    at = checkpoint.read_loop_state(source / checkpoint.CHECKPOINT_NAME)
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise TD3WalkerError(f"--run-dir {run_dir} is not empty: a branch starts in a new directory")
+    base = TD3Config.from_toml(source / CONFIG_NAME)
+    config = TD3Config.from_toml(config_file, base=base) if config_file is not None else base
+    for key, value in changes or []:
+        config = config.override(key, value)
+    old, new = _flat(base), _flat(config)
+    fixed = [key for key in BRANCH_FIXED if old[key] != new[key]]
+    if fixed:
+        raise TD3WalkerError(f"a branch keeps what its checkpoint was trained with: cannot change {', '.join(fixed)}")
+    shutil.copytree(source, run_dir, dirs_exist_ok=True, ignore=shutil.ignore_patterns("tb", "*.tmp"))
+    (run_dir / CONFIG_NAME).write_text(config.to_toml())
+    record = {"source": str(source.resolve()), "env_steps": at["env_steps"], "episodes": at["episodes"],
+              "changed": {key: [old[key], new[key]] for key in new if old[key] != new[key]}}
+    if (source / BRANCH_NAME).is_file():  # the source was itself a branch: keep the chain
+        record["source_branch"] = json.loads((source / BRANCH_NAME).read_text())
+    (run_dir / BRANCH_NAME).write_text(json.dumps(record, indent=1) + "\n")
+    return resume(run_dir, None, progress, tensorboard)
+
+
+def _flat(config: TD3Config) -> dict[str, object]:
+    return {f"{section}.{key}": value for section, table in config.to_dict().items() for key, value in table.items()}
+
+
 class _Loop:
     def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool, resuming: bool = False):
         self.config, self.run_dir = config, run_dir
@@ -231,6 +273,10 @@ class _Loop:
             self.obs = next_obs
             self.episode_actions.append(action)
         truncate_logs(self.run_dir, self.env_steps)
+        if (self.run_dir / EVAL_POLICIES).is_dir():  # drop those evaluated after the checkpoint (as the logs)
+            for step, path in evaluated_policy_files(self.run_dir).items():
+                if step > self.env_steps:
+                    path.unlink()
         self.logger = RunLogger(self.run_dir, self.tensorboard)
 
     # -- acting -------------------------------------------------------------------------

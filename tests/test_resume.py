@@ -1,5 +1,6 @@
-"""Interrupt a run, resume it, and get exactly the uninterrupted run's state."""
+"""Interrupt a run, resume it, and get exactly the uninterrupted run's state; branch a run."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import pytest
 import td3walker
 from td3walker import TD3Config, checkpoint
 from td3walker.cli import main
-from td3walker.errors import CheckpointError
+from td3walker.errors import CheckpointError, TD3WalkerError
 
 
 def config(keep_successes_every=1, fork_model_width=0):
@@ -96,3 +97,72 @@ def test_resume_bad_input(tmp_path, capsys):
     assert "corrupt or truncated checkpoint" in capsys.readouterr().err
     assert main(["train", "--resume", str(tmp_path / "run"), "--seed", "3"]) == 2
     assert "drop --seed" in capsys.readouterr().err
+
+
+def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
+    straight = config().override("training.total_steps", 3000)
+    td3walker.train(straight, tmp_path / "straight", tensorboard=False)
+    td3walker.train(config().override("training.total_steps", 2000), tmp_path / "source", tensorboard=False)
+    td3walker.branch(tmp_path / "source", tmp_path / "branch", {"training.total_steps": 3000}, tensorboard=False)
+    a, loop_a = read_checkpoint(tmp_path / "straight")
+    b, loop_b = read_checkpoint(tmp_path / "branch")
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert {k: v for k, v in loop_a.items() if k != "wall_seconds"} == \
+        {k: v for k, v in loop_b.items() if k != "wall_seconds"}
+
+
+def test_branch_changes_settings_in_a_new_directory_and_leaves_the_source(tmp_path):
+    source = tmp_path / "source"
+    td3walker.train(config().override("training.total_steps", 2000), source, tensorboard=False)
+    # a policy evaluated after the checkpoint (as a killed run leaves): not carried into the branch
+    stale = source / "eval-policies" / "step-2001.safetensors"
+    stale.write_bytes((source / "eval-policies" / "step-2000.safetensors").read_bytes())
+    before = {p.relative_to(source): p.read_bytes() for p in source.rglob("*") if p.is_file()}
+
+    args = ["train", "--resume", str(source), "--run-dir", str(tmp_path / "slow"), "--quiet",
+            "--set", "algorithm.actor_lr=1e-5", "--set", "noise.sigma_final=0.01", "--steps", "3000"]
+    assert main(args) == 0
+    assert main(["train", "--resume", str(source), "--run-dir", str(tmp_path / "same"), "--quiet",
+                 "--steps", "3000"]) == 0
+
+    assert {p.relative_to(source): p.read_bytes() for p in source.rglob("*") if p.is_file()} == before
+    slow = tmp_path / "slow"
+    branched = TD3Config.from_toml(slow / "config.toml")
+    assert branched.algorithm.actor_lr == 1e-5 and branched.noise.sigma_final == 0.01
+    assert branched.training.total_steps == 3000
+    record = json.loads((slow / "branch.json").read_text())
+    assert record["env_steps"] == 2000 and record["source"] == str(source.resolve())
+    assert record["changed"] == {"algorithm.actor_lr": [1e-3, 1e-5], "noise.sigma_final": [0.05, 0.01],
+                                 "training.total_steps": [2000, 3000]}
+    # the logs go on from the source's: its 2000 steps, then the branch's own
+    source_rows = (source / "episodes.csv").read_text().splitlines()
+    slow_rows = (slow / "episodes.csv").read_text().splitlines()
+    assert slow_rows[:len(source_rows)] == source_rows and len(slow_rows) > len(source_rows)
+    assert not (slow / "eval-policies" / "step-2001.safetensors").exists()
+    assert (slow / "eval-policies" / "step-3000.safetensors").exists()
+    # the slower actor took effect: its weights moved less than the unchanged branch's did
+    src, _ = read_checkpoint(source)
+    same, _ = read_checkpoint(tmp_path / "same")
+    slow_ckpt, _ = read_checkpoint(slow)
+    w = "learner.actor[0]['w']"
+    assert np.abs(slow_ckpt[w] - src[w]).mean() < 0.1 * np.abs(same[w] - src[w]).mean()
+
+
+def test_branch_bad_input(tmp_path, capsys):
+    source = tmp_path / "source"
+    td3walker.train(config().override("training.total_steps", 600).override("training.eval_every", 0), source,
+                    tensorboard=False)
+    with pytest.raises(TD3WalkerError, match="cannot change algorithm.hidden_width"):
+        td3walker.branch(source, tmp_path / "wide", {"algorithm.hidden_width": 64})
+    assert not (tmp_path / "wide").exists()
+    with pytest.raises(TD3WalkerError, match="not empty"):
+        td3walker.branch(source, source)
+    with pytest.raises(CheckpointError, match="not a run directory"):
+        td3walker.branch(tmp_path / "nothing", tmp_path / "b")
+    assert main(["train", "--resume", str(source), "--run-dir", str(tmp_path / "b"), "--seed", "3"]) == 2
+    assert "drop --seed" in capsys.readouterr().err
+    assert main(["train", "--resume", str(source), "--run-dir", str(tmp_path / "b"), "--set", "algorithm.tau=2"]) == 2
+    assert "algorithm.tau" in capsys.readouterr().err
+    assert main(["train", "--resume", str(source), "--set", "algorithm.tau=0.01"]) == 2
+    assert "--run-dir NEW_DIR" in capsys.readouterr().err
