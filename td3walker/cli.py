@@ -103,22 +103,24 @@ def cmd_train(args) -> int:
     from td3walker.api import branch, resume, train
     from td3walker.config import TD3Config, parse_override
 
-    if args.resume and args.run_dir:  # a branch: the run goes on in a new directory, settings may change
-        if args.preset or args.seed is not None:
-            raise TD3WalkerError("--resume with --run-dir branches a run: its preset and seed stay; "
-                                 f"drop {'--preset' if args.preset else '--seed'}")
-        changes = [parse_override(text) for text in args.overrides]
-        changes += [(key, value) for key, value in (("training.total_steps", args.steps),
-                                                    ("training.eval_every", args.eval_every)) if value is not None]
-        return _report(branch(args.resume, args.run_dir, dict(changes), args.config, progress=not args.quiet))
     if args.resume:
-        given = [flag for flag, value in (("--config", args.config), ("--set", args.overrides), ("--seed", args.seed),
-                                          ("--eval-every", args.eval_every)) if value not in (None, [])]
-        if args.preset:
-            given.insert(0, "--preset")
-        if given:
-            raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(given)}, "
-                                 f"or add --run-dir NEW_DIR to branch it with other settings")
+        # a run keeps its preset and seed; a branch (--run-dir NEW_DIR) may change the rest
+        fixed = [flag for flag, value in (("--preset", args.preset), ("--seed", args.seed)) if value is not None]
+        branchable = [flag for flag, value in (("--config", args.config), ("--set", args.overrides),
+                                               ("--eval-every", args.eval_every)) if value not in (None, [])]
+        if args.run_dir and fixed:
+            raise TD3WalkerError(f"--resume with --run-dir branches a run, which keeps its preset and seed; "
+                                 f"drop {', '.join(fixed)}")
+        if args.run_dir:
+            changes = [parse_override(text) for text in args.overrides]
+            changes += [(key, value) for key, value in (("training.total_steps", args.steps),
+                                                        ("training.eval_every", args.eval_every)) if value is not None]
+            return _report(branch(args.resume, args.run_dir, dict(changes), args.config, progress=not args.quiet))
+        if fixed:
+            raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(fixed + branchable)}")
+        if branchable:
+            raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(branchable)}, "
+                                 f"or add --run-dir NEW_DIR to branch it with these settings")
         return _report(resume(args.resume, args.steps, progress=not args.quiet))
     config = TD3Config.preset(args.preset or "walker")
     if args.config:

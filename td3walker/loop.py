@@ -40,13 +40,22 @@ from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
 from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_evaluated_policies,
-                              eval_policy_path, evaluated_policy_files)
+                              eval_policy_path, evaluated_policy_files, load_policy_file)
 
 CONFIG_NAME = "config.toml"
 BRANCH_NAME = "branch.json"  # in a branched run: where it came from and what changed
 # settings a branch cannot change: they fix the arrays in the checkpoint, or the task itself
-BRANCH_FIXED = ("env.id", "algorithm.hidden_width", "algorithm.hidden_depth", "algorithm.replay_size",
-                "algorithm.fork_model_width", "algorithm.keep_successes_every", "training.seed")
+BRANCH_FIXED = {  # settings a branch cannot change, and why
+    "env.id": "the task it was trained on",
+    "algorithm.hidden_width": "the checkpoint's array shapes",
+    "algorithm.hidden_depth": "the checkpoint's array shapes",
+    "algorithm.fork_model_width": "the checkpoint's array shapes",
+    "algorithm.replay_size": "the checkpoint's array shapes",
+    "algorithm.keep_successes_every": "the transitions waiting on the host",
+    "algorithm.learning_starts": "the update count, counted from it",
+    "algorithm.updates_per_step": "the update count, counted with it",
+    "training.seed": "its evaluation episodes",
+}
 
 
 @dataclass
@@ -147,6 +156,9 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
         raise CheckpointError(f"{run_dir} is not a run directory (no {CONFIG_NAME})")
     config = TD3Config.from_toml(run_dir / CONFIG_NAME)
     if total_steps is not None:
+        done = checkpoint.read_loop_state(run_dir / checkpoint.CHECKPOINT_NAME)["env_steps"]
+        if total_steps <= done:
+            raise TD3WalkerError(f"--steps {total_steps} is not above the {done} env steps {run_dir} has trained")
         config = config.override("training.total_steps", total_steps)
         (run_dir / CONFIG_NAME).write_text(config.to_toml())
     loop = _Loop(config, run_dir, progress, tensorboard, resuming=True)
@@ -159,30 +171,47 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
     """Continue the run in ``source`` from its last checkpoint in a new directory ``run_dir``,
     with ``config_file`` merged over its settings and then each ``(key, value)`` of ``changes``
     (a fine-tune: another learning rate, fall reward, noise or budget). ``source`` is left
-    as it is; ``run_dir`` gets a copy of its checkpoint, CSV logs and evaluated policies (not
-    its TensorBoard events: TensorBoard shows the branch beside its source), and
-    ``branch.json`` saying where it came from and what changed."""
+    as it is. ``run_dir`` gets a copy of it without its TensorBoard events (TensorBoard shows
+    the branch beside its source), cut back to the checkpoint as a resume does, and
+    ``branch.json``: where it came from, at which env step, and what changed."""
     source, run_dir = Path(source), Path(run_dir)
     if not (source / CONFIG_NAME).is_file():
         raise CheckpointError(f"{source} is not a run directory (no {CONFIG_NAME})")
     at = checkpoint.read_loop_state(source / checkpoint.CHECKPOINT_NAME)
+    if run_dir.resolve() == source.resolve() or run_dir.resolve().is_relative_to(source.resolve()):
+        raise TD3WalkerError(f"--run-dir {run_dir} is {source} or inside it: a branch starts in a new directory")
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise TD3WalkerError(f"--run-dir {run_dir} is not empty: a branch starts in a new directory")
+        raise TD3WalkerError(f"--run-dir {run_dir} already exists and is not an empty directory")
     base = TD3Config.from_toml(source / CONFIG_NAME)
     config = TD3Config.from_toml(config_file, base=base) if config_file is not None else base
     for key, value in changes or []:
         config = config.override(key, value)
     old, new = _flat(base), _flat(config)
-    fixed = [key for key in BRANCH_FIXED if old[key] != new[key]]
+    fixed = [f"{key} ({why})" for key, why in BRANCH_FIXED.items() if old[key] != new[key]]
     if fixed:
-        raise TD3WalkerError(f"a branch keeps what its checkpoint was trained with: cannot change {', '.join(fixed)}")
-    shutil.copytree(source, run_dir, dirs_exist_ok=True, ignore=shutil.ignore_patterns("tb", "*.tmp"))
-    (run_dir / CONFIG_NAME).write_text(config.to_toml())
-    record = {"source": str(source.resolve()), "env_steps": at["env_steps"], "episodes": at["episodes"],
-              "changed": {key: [old[key], new[key]] for key in new if old[key] != new[key]}}
-    if (source / BRANCH_NAME).is_file():  # the source was itself a branch: keep the chain
-        record["source_branch"] = json.loads((source / BRANCH_NAME).read_text())
-    (run_dir / BRANCH_NAME).write_text(json.dumps(record, indent=1) + "\n")
+        raise TD3WalkerError(f"a branch cannot change what fixes {'; '.join(fixed)}")
+    if config.training.total_steps <= at["env_steps"]:
+        raise TD3WalkerError(f"nothing to train: training.total_steps {config.training.total_steps} is not above "
+                             f"the {at['env_steps']} env steps of {source}'s checkpoint; raise it with --steps")
+    # made beside its place and renamed into it, so that a failed copy leaves no half a branch
+    staging = run_dir.with_name(f".{run_dir.name}.branching")
+    try:
+        shutil.rmtree(staging, ignore_errors=True)
+        shutil.copytree(source, staging, ignore=shutil.ignore_patterns("tb", "*.tmp", ".*.branching"))
+        at = checkpoint.read_loop_state(staging / checkpoint.CHECKPOINT_NAME)  # the checkpoint copied
+        (staging / CONFIG_NAME).write_text(config.to_toml())
+        record = {"source": str(source.resolve()), "env_steps": at["env_steps"], "episodes": at["episodes"],
+                  "changed": {key: [old[key], new[key]] for key in new if old[key] != new[key]}}
+        if (source / BRANCH_NAME).is_file():  # the source was itself a branch: keep the chain
+            record["source_branch"] = json.loads((source / BRANCH_NAME).read_text())
+        (staging / BRANCH_NAME).write_text(json.dumps(record, indent=1) + "\n")
+        if run_dir.exists():
+            run_dir.rmdir()
+        os.replace(staging, run_dir)
+    except OSError as exc:
+        raise TD3WalkerError(f"could not copy {source} to {run_dir}: {exc}") from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return resume(run_dir, None, progress, tensorboard)
 
 
@@ -273,10 +302,7 @@ class _Loop:
             self.obs = next_obs
             self.episode_actions.append(action)
         truncate_logs(self.run_dir, self.env_steps)
-        if (self.run_dir / EVAL_POLICIES).is_dir():  # drop those evaluated after the checkpoint (as the logs)
-            for step, path in evaluated_policy_files(self.run_dir).items():
-                if step > self.env_steps:
-                    path.unlink()
+        roll_back_policies(self.run_dir, self.env_steps, self.config.training.average_from)
         self.logger = RunLogger(self.run_dir, self.tensorboard)
 
     # -- acting -------------------------------------------------------------------------
@@ -543,7 +569,7 @@ class _Loop:
 
 def truncate_logs(run_dir: Path, env_steps: int) -> None:
     """Drop CSV rows logged after the checkpoint (a run killed between two checkpoints
-    logged episodes that the resumed run will play again)."""
+    logged episodes that the resumed run will play again), and any row cut short."""
     for name in ("episodes.csv", "evaluations.csv"):
         path = run_dir / name
         if not path.exists():
@@ -551,11 +577,42 @@ def truncate_logs(run_dir: Path, env_steps: int) -> None:
         lines = path.read_text().splitlines(keepends=True)
         if not lines:
             continue
-        column = lines[0].rstrip("\r\n").split(",").index("env_steps")
-        kept = [lines[0]] + [l for l in lines[1:] if int(l.split(",")[column]) <= env_steps]
+        header = lines[0].rstrip("\r\n").split(",")
+        column = header.index("env_steps")
+
+        def before_checkpoint(line: str) -> bool:  # a line cut short by a kill mid-write is dropped too
+            cells = line.rstrip("\r\n").split(",")
+            return line.endswith("\n") and len(cells) == len(header) and cells[column].isdigit() \
+                and int(cells[column]) <= env_steps
+
+        kept = [lines[0]] + [line for line in lines[1:] if before_checkpoint(line)]
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text("".join(kept))
         os.replace(tmp, path)
+
+
+def roll_back_policies(run_dir: Path, env_steps: int, average_from: int) -> None:
+    """Drop the evaluated policies written after the checkpoint, as ``truncate_logs`` drops
+    the log rows, and put back the best and average policies the checkpoint knew."""
+    if not (run_dir / EVAL_POLICIES).is_dir():
+        return
+    kept = {}
+    for step, path in evaluated_policy_files(run_dir).items():
+        if step > env_steps:
+            path.unlink()
+        else:
+            kept[step] = path
+    for name in (BEST_NAME, AVERAGE_NAME):
+        path = run_dir / name
+        if not path.is_file() or (load_policy_file(path).metadata.get("steps_trained") or 0) <= env_steps:
+            continue
+        if name == BEST_NAME and kept:  # the first of the highest evaluations, as the loop chose it
+            scores = {step: load_policy_file(p).metadata.get("eval_score", -math.inf) for step, p in kept.items()}
+            shutil.copyfile(kept[max(scores, key=scores.get)], path)
+        elif name == AVERAGE_NAME and average_from and any(step >= average_from for step in kept):
+            average_evaluated_policies(run_dir, average_from).save(path)
+        else:
+            path.unlink()
 
 
 def _progress_bar(total: int, done: int, enabled: bool):

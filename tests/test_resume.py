@@ -13,6 +13,8 @@ import td3walker
 from td3walker import TD3Config, checkpoint
 from td3walker.cli import main
 from td3walker.errors import CheckpointError, TD3WalkerError
+from td3walker.loop import BRANCH_FIXED
+from td3walker.policy import load_policy_file
 
 
 def config(keep_successes_every=1, fork_model_width=0):
@@ -106,6 +108,7 @@ def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
     td3walker.branch(tmp_path / "source", tmp_path / "branch", {"training.total_steps": 3000}, tensorboard=False)
     a, loop_a = read_checkpoint(tmp_path / "straight")
     b, loop_b = read_checkpoint(tmp_path / "branch")
+    assert sorted(a) == sorted(b)
     for name in a:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
     assert {k: v for k, v in loop_a.items() if k != "wall_seconds"} == \
@@ -118,6 +121,9 @@ def test_branch_changes_settings_in_a_new_directory_and_leaves_the_source(tmp_pa
     # a policy evaluated after the checkpoint (as a killed run leaves): not carried into the branch
     stale = source / "eval-policies" / "step-2001.safetensors"
     stale.write_bytes((source / "eval-policies" / "step-2000.safetensors").read_bytes())
+    load_policy_file(stale).save(source / "best.safetensors", steps_trained=2001, eval_score=1e9)
+    (source / "tb").mkdir()
+    (source / "tb" / "events.out.tfevents.0").write_bytes(b"source's own")
     before = {p.relative_to(source): p.read_bytes() for p in source.rglob("*") if p.is_file()}
 
     args = ["train", "--resume", str(source), "--run-dir", str(tmp_path / "slow"), "--quiet",
@@ -141,6 +147,8 @@ def test_branch_changes_settings_in_a_new_directory_and_leaves_the_source(tmp_pa
     assert slow_rows[:len(source_rows)] == source_rows and len(slow_rows) > len(source_rows)
     assert not (slow / "eval-policies" / "step-2001.safetensors").exists()
     assert (slow / "eval-policies" / "step-3000.safetensors").exists()
+    assert load_policy_file(slow / "best.safetensors").metadata["eval_score"] < 1e9  # the best the checkpoint knew
+    assert "events.out.tfevents.0" not in [p.name for p in (slow / "tb").iterdir()]
     # the slower actor took effect: its weights moved less than the unchanged branch's did
     src, _ = read_checkpoint(source)
     same, _ = read_checkpoint(tmp_path / "same")
@@ -148,20 +156,40 @@ def test_branch_changes_settings_in_a_new_directory_and_leaves_the_source(tmp_pa
     w = "learner.actor[0]['w']"
     assert np.abs(slow_ckpt[w] - src[w]).mean() < 0.1 * np.abs(same[w] - src[w]).mean()
 
+    # a branch of a branch keeps the chain
+    td3walker.branch(slow, tmp_path / "slower", {"training.total_steps": 3500}, tensorboard=False)
+    record = json.loads((tmp_path / "slower" / "branch.json").read_text())
+    assert record["env_steps"] == 3000 and record["source_branch"]["changed"]["algorithm.actor_lr"] == [1e-3, 1e-5]
+
 
 def test_branch_bad_input(tmp_path, capsys):
     source = tmp_path / "source"
     td3walker.train(config().override("training.total_steps", 600).override("training.eval_every", 0), source,
                     tensorboard=False)
-    with pytest.raises(TD3WalkerError, match="cannot change algorithm.hidden_width"):
-        td3walker.branch(source, tmp_path / "wide", {"algorithm.hidden_width": 64})
-    assert not (tmp_path / "wide").exists()
-    with pytest.raises(TD3WalkerError, match="not empty"):
-        td3walker.branch(source, source)
+    changed = {"env.id": "MountainCarContinuous-v0", "algorithm.hidden_width": 64, "algorithm.hidden_depth": 3,
+               "algorithm.fork_model_width": 8, "algorithm.replay_size": 20_000, "algorithm.keep_successes_every": 2,
+               "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0, "training.seed": 5}
+    assert sorted(changed) == sorted(BRANCH_FIXED)
+    for key, value in changed.items():
+        with pytest.raises(TD3WalkerError, match=f"cannot change what fixes .*{key}"):
+            td3walker.branch(source, tmp_path / "b", {key: value, "training.total_steps": 1000})
+    with pytest.raises(TD3WalkerError, match="nothing to train: training.total_steps 600"):
+        td3walker.branch(source, tmp_path / "b", {"algorithm.tau": 0.01})
+    with pytest.raises(TD3WalkerError, match="or inside it"):
+        td3walker.branch(source, source / "b", {"training.total_steps": 1000})
+    with pytest.raises(TD3WalkerError, match="or inside it"):
+        td3walker.branch(source, source, {"training.total_steps": 1000})
+    (tmp_path / "file").write_text("")
+    with pytest.raises(TD3WalkerError, match="not an empty directory"):
+        td3walker.branch(source, tmp_path / "file", {"training.total_steps": 1000})
+    assert not (tmp_path / "b").exists() and not (source / "b").exists()
     with pytest.raises(CheckpointError, match="not a run directory"):
         td3walker.branch(tmp_path / "nothing", tmp_path / "b")
-    assert main(["train", "--resume", str(source), "--run-dir", str(tmp_path / "b"), "--seed", "3"]) == 2
-    assert "drop --seed" in capsys.readouterr().err
+    assert main(["train", "--resume", str(source), "--run-dir", str(tmp_path / "b"), "--seed", "3",
+                 "--preset", "walker"]) == 2
+    assert "drop --preset, --seed" in capsys.readouterr().err
+    assert main(["train", "--resume", str(source), "--steps", "600"]) == 2
+    assert "--steps 600 is not above the 600 env steps" in capsys.readouterr().err
     assert main(["train", "--resume", str(source), "--run-dir", str(tmp_path / "b"), "--set", "algorithm.tau=2"]) == 2
     assert "algorithm.tau" in capsys.readouterr().err
     assert main(["train", "--resume", str(source), "--set", "algorithm.tau=0.01"]) == 2
