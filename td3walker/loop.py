@@ -54,7 +54,7 @@ BRANCH_FIXED = {  # settings a branch cannot change, and why
     "algorithm.keep_successes_every": "the transitions waiting on the host",
     "algorithm.learning_starts": "the update count, counted from it",
     "algorithm.updates_per_step": "the update count, counted with it",
-    "training.seed": "its evaluation episodes",
+    "training.seed": "the evaluation episodes",
 }
 
 
@@ -187,9 +187,9 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
     for key, value in changes or []:
         config = config.override(key, value)
     old, new = _flat(base), _flat(config)
-    fixed = [f"{key} ({why})" for key, why in BRANCH_FIXED.items() if old[key] != new[key]]
+    fixed = [f"{key} (it fixes {why})" for key, why in BRANCH_FIXED.items() if old[key] != new[key]]
     if fixed:
-        raise TD3WalkerError(f"a branch cannot change what fixes {'; '.join(fixed)}")
+        raise TD3WalkerError(f"a branch cannot change {'; '.join(fixed)}")
     if config.training.total_steps <= at["env_steps"]:
         raise TD3WalkerError(f"nothing to train: training.total_steps {config.training.total_steps} is not above "
                              f"the {at['env_steps']} env steps of {source}'s checkpoint; raise it with --steps")

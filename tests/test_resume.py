@@ -171,7 +171,7 @@ def test_branch_bad_input(tmp_path, capsys):
                "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0, "training.seed": 5}
     assert sorted(changed) == sorted(BRANCH_FIXED)
     for key, value in changed.items():
-        with pytest.raises(TD3WalkerError, match=f"cannot change what fixes .*{key}"):
+        with pytest.raises(TD3WalkerError, match=f"cannot change {key} "):
             td3walker.branch(source, tmp_path / "b", {key: value, "training.total_steps": 1000})
     with pytest.raises(TD3WalkerError, match="nothing to train: training.total_steps 600"):
         td3walker.branch(source, tmp_path / "b", {"algorithm.tau": 0.01})
