@@ -44,7 +44,6 @@ from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAM
 
 CONFIG_NAME = "config.toml"
 BRANCH_NAME = "branch.json"  # in a branched run: where it came from and what changed
-# settings a branch cannot change: they fix the arrays in the checkpoint, or the task itself
 BRANCH_FIXED = {  # settings a branch cannot change, and why
     "env.id": "the task it was trained on",
     "algorithm.hidden_width": "the checkpoint's array shapes",
@@ -197,7 +196,7 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
     staging = run_dir.with_name(f".{run_dir.name}.branching")
     try:
         shutil.rmtree(staging, ignore_errors=True)
-        shutil.copytree(source, staging, ignore=shutil.ignore_patterns("tb", "*.tmp", ".*.branching"))
+        shutil.copytree(source, staging, ignore=shutil.ignore_patterns("tb", "*.tmp"))
         at = checkpoint.read_loop_state(staging / checkpoint.CHECKPOINT_NAME)  # the checkpoint copied
         (staging / CONFIG_NAME).write_text(config.to_toml())
         record = {"source": str(source.resolve()), "env_steps": at["env_steps"], "episodes": at["episodes"],
