@@ -601,17 +601,22 @@ def roll_back_policies(run_dir: Path, env_steps: int, average_from: int) -> None
             path.unlink()
         else:
             kept[step] = path
-    for name in (BEST_NAME, AVERAGE_NAME):
-        path = run_dir / name
-        if not path.is_file() or (load_policy_file(path).metadata.get("steps_trained") or 0) <= env_steps:
-            continue
-        if name == BEST_NAME and kept:  # the first of the highest evaluations, as the loop chose it
+
+    def written_after(path: Path) -> bool:
+        return path.is_file() and (load_policy_file(path).metadata.get("steps_trained") or 0) > env_steps
+
+    best, average = run_dir / BEST_NAME, run_dir / AVERAGE_NAME
+    if written_after(best):
+        if kept:  # the first of the highest evaluations, as the loop chose it
             scores = {step: load_policy_file(p).metadata.get("eval_score", -math.inf) for step, p in kept.items()}
-            shutil.copyfile(kept[max(scores, key=scores.get)], path)
-        elif name == AVERAGE_NAME and average_from and any(step >= average_from for step in kept):
-            average_evaluated_policies(run_dir, average_from).save(path)
+            shutil.copyfile(kept[max(scores, key=scores.get)], best)
         else:
-            path.unlink()
+            best.unlink()
+    if written_after(average):
+        if average_from and any(step >= average_from for step in kept):
+            average_evaluated_policies(run_dir, average_from).save(average)
+        else:
+            average.unlink()
 
 
 def _progress_bar(total: int, done: int, enabled: bool):
