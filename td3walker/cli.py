@@ -212,6 +212,8 @@ def cmd_presets(args) -> int:
         tricks = []
         if c.env.fall_reward != -100.0:
             tricks.append(f"fall reward {c.env.fall_reward:g}")
+        if c.env.reward_scale != 1.0:
+            tricks.append(f"other rewards x{c.env.reward_scale:g}")
         if c.env.terminal_on_fall_only:
             tricks.append("terminal on fall only")
         if c.noise.schedule != "constant":

@@ -29,6 +29,8 @@ class EnvConfig:
     id: str = "BipedalWalker-v3"
     # Reward a fall earns in training; gymnasium gives -100 (the paper uses -1).
     fall_reward: float = GYMNASIUM_FALL_REWARD
+    # Every other step's reward is multiplied by this in training (beyond the paper).
+    reward_scale: float = 1.0
     # Only a fall is terminal; reaching the goal or the time limit bootstraps.
     terminal_on_fall_only: bool = False
 
@@ -217,6 +219,7 @@ def validate(config: TD3Config) -> None:
     env, alg, noise, tr = config.env, config.algorithm, config.noise, config.training
     _check(bool(env.id), "env.id", "a gymnasium env id", env.id)
     _check(math.isfinite(env.fall_reward), "env.fall_reward", "a finite number", env.fall_reward)
+    _check(0 < env.reward_scale < math.inf, "env.reward_scale", "a positive finite number", env.reward_scale)
     _check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
     _check(0.0 < alg.tau <= 1.0, "algorithm.tau", "in (0, 1]", alg.tau)
     _check(alg.actor_lr > 0, "algorithm.actor_lr", "positive", alg.actor_lr)

@@ -5,6 +5,8 @@ Every env td3walker builds is wrapped in ``EpisodeOutcome``, which reports on ea
 reward, before any training wrapper changed it). The two training wrappers sit on top:
 
 - ``FallReward``: the -100 a fall earns becomes ``fall_reward`` (the paper: -1).
+- ``RewardScale``: every other step's reward is multiplied by ``reward_scale`` (beyond the
+  paper; TD3-FORK's hardcore solver uses 5, with a fall reward of -5).
 - ``TerminalOnFallOnly``: only a fall is terminal; reaching the goal ends the episode
   as truncated, so the TD target bootstraps as it does at the time limit.
 
@@ -61,6 +63,20 @@ class FallReward(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+class RewardScale(gym.Wrapper):
+    """Multiplies the reward of every step but a fall by ``scale``; a fall keeps its reward."""
+
+    def __init__(self, env: gym.Env, scale: float):
+        super().__init__(env)
+        self.scale = float(scale)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if not info["fell"]:
+            reward = reward * self.scale
+        return obs, reward, terminated, truncated, info
+
+
 class TerminalOnFallOnly(gym.Wrapper):
     """Only a fall is terminal; any other end of an episode becomes truncated."""
 
@@ -71,7 +87,7 @@ class TerminalOnFallOnly(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD,
+def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_scale: float = 1.0,
              terminal_on_fall_only: bool = False, render_mode: str | None = None) -> gym.Env:
     """Build a gymnasium env; with the defaults it is the unmodified task (true reward)."""
     try:
@@ -82,11 +98,14 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD,
             or len(env.observation_space.shape) != 1:
         env.close()
         raise EnvError(f"env '{env_id}' needs continuous (Box) actions and flat Box observations for TD3")
-    modified = fall_reward != GYMNASIUM_FALL_REWARD or terminal_on_fall_only
+    modified = fall_reward != GYMNASIUM_FALL_REWARD or reward_scale != 1.0 or terminal_on_fall_only
     if modified and not is_bipedal_walker(env):
         env.close()
-        raise EnvError(f"env.fall_reward and env.terminal_on_fall_only apply to BipedalWalker only, not '{env_id}'")
+        raise EnvError("env.fall_reward, env.reward_scale and env.terminal_on_fall_only apply to BipedalWalker "
+                       f"only, not '{env_id}'")
     env = EpisodeOutcome(env)
+    if reward_scale != 1.0:
+        env = RewardScale(env, reward_scale)
     if fall_reward != GYMNASIUM_FALL_REWARD:
         env = FallReward(env, fall_reward)
     if terminal_on_fall_only:

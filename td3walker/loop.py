@@ -222,7 +222,8 @@ class _Loop:
     def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool, resuming: bool = False):
         self.config, self.run_dir = config, run_dir
         c, t = config, config.training
-        self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, terminal_on_fall_only=c.env.terminal_on_fall_only)
+        self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, reward_scale=c.env.reward_scale,
+                            terminal_on_fall_only=c.env.terminal_on_fall_only)
         obs_dim, act_dim, self.low, self.high = env_sizes(self.env)
         self.spec = spec_from_config(c, obs_dim, act_dim, self.low, self.high)
         self.scale = (self.high - self.low) / 2

@@ -70,6 +70,8 @@ def test_int_accepted_for_float_and_integral_float_for_int():
     ("training.eval_every=-1", "'training.eval_every' must be >= 0"),
     ("algorithm.replay_size=10", "'algorithm.replay_size' must be >= batch_size"),
     ("env.fall_reward=nan", "'env.fall_reward' must be a finite number"),
+    ("env.reward_scale=0", "'env.reward_scale' must be a positive finite number"),
+    ("env.reward_scale=inf", "'env.reward_scale' must be a positive finite number"),
 ])
 def test_bad_values_name_the_key(text, message):
     with pytest.raises(ConfigError) as info:

@@ -64,6 +64,19 @@ def test_timeout_is_truncated_not_terminal():
     assert reward == info["true_reward"]  # a non-fall reward is never changed
 
 
+@pytest.mark.parametrize("fall_reward", [-100.0, -5.0])
+def test_reward_scale_multiplies_every_reward_but_a_fall(fall_reward):
+    env = make_env("BipedalWalker-v3", fall_reward=fall_reward, reward_scale=5.0)
+    env.reset(seed=FALL_SEED)
+    rng = np.random.default_rng(FALL_SEED)
+    for _ in range(2000):
+        _, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 4))
+        if info["fell"]:
+            break
+        assert reward == pytest.approx(5.0 * info["true_reward"], rel=1e-12)
+    assert info["fell"] and terminated and reward == fall_reward
+
+
 def test_hardcore_registered_id_has_2000_step_limit():
     env = make_env("BipedalWalkerHardcore-v3")
     assert env.spec.max_episode_steps == 2000
@@ -81,6 +94,8 @@ def test_unknown_env_and_walker_only_switches_are_clear_errors():
         make_env("NoSuchEnv-v0")
     with pytest.raises(EnvError, match="BipedalWalker only"):
         make_env("Pendulum-v1", fall_reward=-1.0)
+    with pytest.raises(EnvError, match="BipedalWalker only"):
+        make_env("Pendulum-v1", reward_scale=5.0)
     with pytest.raises(EnvError, match="continuous"):
         make_env("CartPole-v1")
     env = make_env("Pendulum-v1")

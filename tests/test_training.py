@@ -114,3 +114,16 @@ def test_keep_successes_every_keeps_every_fall(tmp_path):
     obs, _ = stored_replay(tmp_path / "run")
     assert any(row["fell"] for row in episodes)
     assert obs.shape[0] == expected
+
+
+def test_reward_scale_reaches_the_training_reward_only(tmp_path):
+    """BipedalWalker with random actions, env.reward_scale 5 and a fall reward of -5: each logged
+    training return is 5x the true return without gymnasium's -100, then -5 if it fell."""
+    config = TD3Config.preset("walker").override("env.reward_scale", 5.0).override("env.fall_reward", -5.0)
+    config = config.override("algorithm.learning_starts", 1000).override("training.total_steps", 1000)
+    config = config.override("training.eval_every", 0)
+    td3walker.train(config, tmp_path / "run", tensorboard=False)
+    episodes = read_csv(tmp_path / "run" / "episodes.csv")
+    assert episodes and all(row["fell"] for row in episodes)
+    for row in episodes:
+        assert row["training_return"] == pytest.approx(5.0 * (row["return"] + 100.0) - 5.0, abs=0.01)  # CSV: 6 digits
