@@ -45,10 +45,14 @@ def test_average_report_plays_single_and_averaged_policies(tmp_path):
     from test_policy import write_run_policies
 
     write_run_policies(tmp_path, np.random.default_rng(8), (1000, 2000, 3000))
+    first = tmp_path / "eval-policies" / "step-1000.safetensors"
     out = subprocess.run([sys.executable, str(BENCHMARKS / "average_report.py"), str(tmp_path), "--single", "1000",
-                          "--windows", "2000:3000", "--episodes", "1"], capture_output=True, text=True, check=True).stdout
-    rows = [line for line in out.splitlines() if line.startswith("| ") and "---" not in line][1:]
-    assert [row.split(" | ")[0] for row in rows] == ["| step 1000 alone", "| average of 2 from 2000 to 3000"]
+                          "--windows", "2000:3000", "--policy", str(first), "--episodes", "2"],
+                         capture_output=True, text=True, check=True).stdout
+    rows = [line.split(" | ") for line in out.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert [row[0] for row in rows] == [f"| {first}", "| step 1000 alone", "| average of 2 from 2000 to 3000"]
+    assert rows[0][-1] == "- |" and rows[1][-1] == "+0.0 +- 0.0 |"  # the same policy, paired with itself
+    assert rows[2][-1] != "+0.0 +- 0.0 |"
     bad = subprocess.run([sys.executable, str(BENCHMARKS / "average_report.py"), str(tmp_path), "--single", "5"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "evaluated no policy at step 5" in bad.stderr
