@@ -2,7 +2,7 @@
 
 Every env td3walker builds is wrapped in ``EpisodeOutcome``, which reports on each step
 ``info["fell"]``, ``info["reached_goal"]`` and ``info["true_reward"]`` (gymnasium's own
-reward, before any training wrapper changed it). The two training wrappers sit on top:
+reward, before any training wrapper changed it). The training wrappers sit on top:
 
 - ``FallReward``: the -100 a fall earns becomes ``fall_reward`` (the paper: -1).
 - ``RewardScale``: every other step's reward is multiplied by ``reward_scale`` (beyond the
