@@ -116,3 +116,10 @@ def test_ctrl_c_saves_and_exits_130(tmp_path):
     from td3walker import load_policy
     policy = load_policy(run_dir / "policy.safetensors")
     assert 500 < policy.metadata["steps_trained"] < 100000
+
+
+def test_output_piped_into_a_reader_that_stops_is_no_traceback():
+    proc = subprocess.run(f"'{sys.executable}' -m td3walker.cli presets | head -1", shell=True,
+                          capture_output=True, text=True)
+    assert proc.stdout.startswith("preset") and proc.stdout.count("\n") == 1
+    assert "Traceback" not in proc.stderr
