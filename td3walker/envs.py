@@ -4,9 +4,9 @@ Every env td3walker builds is wrapped in ``EpisodeOutcome``, which reports on ea
 ``info["fell"]``, ``info["reached_goal"]`` and ``info["true_reward"]`` (gymnasium's own
 reward, before any training wrapper changed it). The training wrappers sit on top:
 
-- ``FallReward``: the -100 a fall earns becomes ``fall_reward`` (the paper: -1).
-- ``RewardScale``: every other step's reward is multiplied by ``reward_scale`` (beyond the
-  paper; TD3-FORK's hardcore solver uses 5, with a fall reward of -5).
+- ``TrainingReward``: the -100 a fall earns becomes ``fall_reward`` (the paper: -1), and every
+  other step's reward is multiplied by ``reward_scale`` (beyond the paper; TD3-FORK's hardcore
+  solver uses 5, with a fall reward of -5).
 - ``TerminalOnFallOnly``: only a fall is terminal; reaching the goal ends the episode
   as truncated, so the TD target bootstraps as it does at the time limit.
 
@@ -49,31 +49,16 @@ class EpisodeOutcome(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-class FallReward(gym.Wrapper):
-    """Replaces the reward of a falling step by ``fall_reward``."""
+class TrainingReward(gym.Wrapper):
+    """A falling step earns ``fall_reward``; every other step's reward is multiplied by ``scale``."""
 
-    def __init__(self, env: gym.Env, fall_reward: float):
+    def __init__(self, env: gym.Env, fall_reward: float, scale: float):
         super().__init__(env)
-        self.fall_reward = float(fall_reward)
+        self.fall_reward, self.scale = float(fall_reward), float(scale)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        if info["fell"]:
-            reward = self.fall_reward
-        return obs, reward, terminated, truncated, info
-
-
-class RewardScale(gym.Wrapper):
-    """Multiplies the reward of every step but a fall by ``scale``; a fall keeps its reward."""
-
-    def __init__(self, env: gym.Env, scale: float):
-        super().__init__(env)
-        self.scale = float(scale)
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if not info["fell"]:
-            reward = reward * self.scale
+        reward = self.fall_reward if info["fell"] else reward * self.scale
         return obs, reward, terminated, truncated, info
 
 
@@ -104,10 +89,8 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_
         raise EnvError("env.fall_reward, env.reward_scale and env.terminal_on_fall_only apply to BipedalWalker "
                        f"only, not '{env_id}'")
     env = EpisodeOutcome(env)
-    if reward_scale != 1.0:
-        env = RewardScale(env, reward_scale)
-    if fall_reward != GYMNASIUM_FALL_REWARD:
-        env = FallReward(env, fall_reward)
+    if fall_reward != GYMNASIUM_FALL_REWARD or reward_scale != 1.0:
+        env = TrainingReward(env, fall_reward, reward_scale)
     if terminal_on_fall_only:
         env = TerminalOnFallOnly(env)
     return env
