@@ -217,6 +217,8 @@ def cmd_presets(args) -> int:
             tricks.append(f"other rewards x{c.env.reward_scale:g}")
         if c.env.terminal_on_fall_only:
             tricks.append("terminal on fall only")
+        if c.env.obs_history > 1:
+            tricks.append(f"sees the last {c.env.obs_history} observations")
         if c.noise.schedule != "constant":
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}")
         if c.algorithm.keep_successes_every > 1:

@@ -33,6 +33,10 @@ class EnvConfig:
     reward_scale: float = 1.0
     # Only a fall is terminal; reaching the goal or the time limit bootstraps.
     terminal_on_fall_only: bool = False
+    # The policy and critics see the last N observations, concatenated oldest first (1: the
+    # observation alone, as in the paper). Beyond the paper: the hardcore walker's lidar looks
+    # ahead only, so a stump or pit it is standing on has left its view.
+    obs_history: int = 1
 
 
 @dataclass(frozen=True)
@@ -220,6 +224,7 @@ def validate(config: TD3Config) -> None:
     _check(bool(env.id), "env.id", "a gymnasium env id", env.id)
     _check(math.isfinite(env.fall_reward), "env.fall_reward", "a finite number", env.fall_reward)
     _check(0 < env.reward_scale < math.inf, "env.reward_scale", "a positive finite number", env.reward_scale)
+    _check(env.obs_history >= 1, "env.obs_history", ">= 1 (1: the observation alone)", env.obs_history)
     _check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
     _check(0.0 < alg.tau <= 1.0, "algorithm.tau", "in (0, 1]", alg.tau)
     _check(alg.actor_lr > 0, "algorithm.actor_lr", "positive", alg.actor_lr)

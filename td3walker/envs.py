@@ -10,7 +10,11 @@ reward, before any training wrapper changed it). The training wrappers sit on to
 - ``TerminalOnFallOnly``: only a fall is terminal; reaching the goal ends the episode
   as truncated, so the TD target bootstraps as it does at the time limit.
 
-Evaluation always uses ``make_env(env_id)`` without them. Nothing here knows about JAX.
+With ``obs_history`` N > 1, the observation is the last N observations concatenated, oldest
+first (gymnasium's ``FrameStackObservation``; the first one of an episode fills the history).
+This one is part of the policy, not of training: a policy trained with it is evaluated with it.
+
+Evaluation always uses ``make_env(env_id)`` without the training wrappers. Nothing here knows about JAX.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_GRASS, TERRAIN_LENGTH, TERRAIN_STEP, BipedalWalker
+from gymnasium.wrappers import FlattenObservation, FrameStackObservation
 
 from td3walker.config import GYMNASIUM_FALL_REWARD
 from td3walker.errors import EnvError
@@ -73,7 +78,7 @@ class TerminalOnFallOnly(gym.Wrapper):
 
 
 def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_scale: float = 1.0,
-             terminal_on_fall_only: bool = False, render_mode: str | None = None) -> gym.Env:
+             terminal_on_fall_only: bool = False, obs_history: int = 1, render_mode: str | None = None) -> gym.Env:
     """Build a gymnasium env; with the defaults it is the unmodified task (true reward)."""
     try:
         env = gym.make(env_id, render_mode=render_mode)
@@ -93,6 +98,8 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_
         env = TrainingReward(env, fall_reward, reward_scale)
     if terminal_on_fall_only:
         env = TerminalOnFallOnly(env)
+    if obs_history > 1:
+        env = FlattenObservation(FrameStackObservation(env, obs_history, padding_type="reset"))
     return env
 
 

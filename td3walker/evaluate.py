@@ -71,8 +71,11 @@ def check_policy_fits(policy, env, env_id: str) -> None:
 
 def run_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, episodes: int, seed: int,
                  on_frame: Callable[[int, object], None] | None = None, policy=None) -> EvalResult:
-    """Play ``episodes`` episodes, episode i reset with seed ``seed + i``; sum the true reward."""
-    env = make_env(env_id, render_mode="rgb_array" if on_frame else None)
+    """Play ``episodes`` episodes, episode i reset with seed ``seed + i``; sum the true reward.
+    With ``policy`` (a ``Policy``), its sizes are checked against the env and the env gives it
+    the observation history it was trained with."""
+    history = policy.obs_history if policy is not None else 1
+    env = make_env(env_id, obs_history=history, render_mode="rgb_array" if on_frame else None)
     try:
         if policy is not None:
             check_policy_fits(policy, env, env_id)

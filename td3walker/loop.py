@@ -46,6 +46,7 @@ CONFIG_NAME = "config.toml"
 BRANCH_NAME = "branch.json"  # in a branched run: where it came from and what changed
 BRANCH_FIXED = {  # settings a branch cannot change, and why
     "env.id": "the task it was trained on",
+    "env.obs_history": "the checkpoint's array shapes",
     "algorithm.hidden_width": "the checkpoint's array shapes",
     "algorithm.hidden_depth": "the checkpoint's array shapes",
     "algorithm.fork_model_width": "the checkpoint's array shapes",
@@ -223,7 +224,7 @@ class _Loop:
         self.config, self.run_dir = config, run_dir
         c, t = config, config.training
         self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, reward_scale=c.env.reward_scale,
-                            terminal_on_fall_only=c.env.terminal_on_fall_only)
+                            terminal_on_fall_only=c.env.terminal_on_fall_only, obs_history=c.env.obs_history)
         obs_dim, act_dim, self.low, self.high = env_sizes(self.env)
         self.spec = spec_from_config(c, obs_dim, act_dim, self.low, self.high)
         self.scale = (self.high - self.low) / 2
@@ -461,7 +462,7 @@ class _Loop:
     def policy_metadata(self) -> dict:
         return {"env_id": self.config.env.id, "preset": self.config.training.preset,
                 "steps_trained": self.env_steps, "episodes_trained": self.episodes,
-                "seed": self.config.training.seed,
+                "seed": self.config.training.seed, "obs_history": self.config.env.obs_history,
                 "eval_score": self.last_eval.mean if self.last_eval else None}
 
     def log_learner(self, metrics: td3.Metrics, weight: float) -> None:
@@ -478,7 +479,8 @@ class _Loop:
         t = self.config.training
         policy = self.policy()
         def evaluate() -> tuple[EvalResult, float]:  # in the eval thread: numpy and the env only
-            result = run_episodes(policy, self.config.env.id, t.eval_episodes, EVAL_SEED_OFFSET + 1000 * t.seed)
+            result = run_episodes(policy, self.config.env.id, t.eval_episodes, EVAL_SEED_OFFSET + 1000 * t.seed,
+                                  policy=policy)
             return result, time.perf_counter() - self.wall_start
 
         self.pending_eval = (self.eval_thread.submit(evaluate), policy, self.env_steps, self.episodes)

@@ -72,6 +72,7 @@ def test_int_accepted_for_float_and_integral_float_for_int():
     ("env.fall_reward=nan", "'env.fall_reward' must be a finite number"),
     ("env.reward_scale=0", "'env.reward_scale' must be a positive finite number"),
     ("env.reward_scale=inf", "'env.reward_scale' must be a positive finite number"),
+    ("env.obs_history=0", "'env.obs_history' must be >= 1"),
 ])
 def test_bad_values_name_the_key(text, message):
     with pytest.raises(ConfigError) as info:

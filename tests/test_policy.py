@@ -175,3 +175,34 @@ def test_average_command_writes_a_policy_that_loads(tmp_path, capsys):
         assert main(["average", str(tmp_path), *argv]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_policy_with_observation_history_gets_its_history_in_evaluation(tmp_path):
+    """A policy trained with env.obs_history = 3 takes 72 inputs; evaluate gives it the stacked
+    env, and its scores are those of playing that env by hand."""
+    from td3walker.envs import make_env
+
+    policy = random_policy(np.random.default_rng(6), obs=72)
+    policy.metadata["obs_history"] = 3
+    loaded = load_policy(policy.save(tmp_path / "history.safetensors"))
+    assert loaded.obs_history == 3 and loaded.obs_dim == 72
+    with pytest.raises(ValueError, match=r"last 3 observations .*obs_history=3"):
+        loaded(np.zeros(24))
+    result = evaluate(loaded, "BipedalWalker-v3", episodes=2, seed=21)
+    env = make_env("BipedalWalker-v3", obs_history=3)
+    for i, expected in enumerate(result.returns):
+        obs, _ = env.reset(seed=21 + i)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(loaded(obs))
+            total, done = total + reward, terminated or truncated
+        assert total == expected
+    with pytest.raises(PolicyFileError, match="has 24 and 4"):
+        evaluate(random_policy(np.random.default_rng(7), obs=48), "BipedalWalker-v3", episodes=1)  # no history said
+
+
+def test_a_history_that_does_not_divide_the_inputs_is_a_corrupt_file(tmp_path):
+    policy = random_policy(np.random.default_rng(8), obs=24)
+    path = policy.save(tmp_path / "bad.safetensors", obs_history=5)
+    with pytest.raises(PolicyFileError, match="obs_history 5 does not divide the observation size 24"):
+        load_policy(path)

@@ -17,9 +17,9 @@ from td3walker.loop import BRANCH_FIXED
 from td3walker.policy import load_policy_file
 
 
-def config(keep_successes_every=1, fork_model_width=0):
+def config(keep_successes_every=1, fork_model_width=0, obs_history=1):
     return TD3Config.from_dict({
-        "env": {"id": "Pendulum-v1"},
+        "env": {"id": "Pendulum-v1", "obs_history": obs_history},
         "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 10_000,
                       "keep_successes_every": keep_successes_every, "fork_model_width": fork_model_width},
         "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9},
@@ -40,15 +40,17 @@ def read_checkpoint(run_dir):
 
 
 # keep_successes_every 3: episodes wait on the host before the buffer; fork_model_width 16: FORK's
-# model, its optimiser and the recent returns that set its weight are restored too
-@pytest.mark.parametrize("keep_successes_every, fork_model_width", [(1, 0), (3, 0), (1, 16)])
-def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_successes_every, fork_model_width):
-    straight = td3walker.train(config(keep_successes_every, fork_model_width), tmp_path / "straight",
+# model, its optimiser and the recent returns that set its weight are restored too; obs_history 2:
+# the resumed env's history of the unfinished episode is rebuilt
+@pytest.mark.parametrize("keep_successes_every, fork_model_width, obs_history", [(1, 0, 1), (3, 0, 2), (1, 16, 1)])
+def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_successes_every, fork_model_width,
+                                                          obs_history):
+    straight = td3walker.train(config(keep_successes_every, fork_model_width, obs_history), tmp_path / "straight",
                                tensorboard=False)
     assert not straight.interrupted
 
     config_file = tmp_path / "config.toml"
-    config_file.write_text(config(keep_successes_every, fork_model_width).to_toml())
+    config_file.write_text(config(keep_successes_every, fork_model_width, obs_history).to_toml())
     run_dir = tmp_path / "interrupted"
     proc = subprocess.Popen([sys.executable, "-m", "td3walker.cli", "train", "--config", str(config_file),
                              "--run-dir", str(run_dir), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

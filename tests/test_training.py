@@ -127,3 +127,15 @@ def test_reward_scale_reaches_the_training_reward_only(tmp_path):
     assert episodes and all(row["fell"] for row in episodes)
     for row in episodes:
         assert row["training_return"] == pytest.approx(5.0 * (row["return"] + 100.0) - 5.0, abs=0.01)  # CSV: 6 digits
+
+
+def test_obs_history_trains_and_ships_a_policy_that_plays_with_it(tmp_path):
+    """Pendulum (3 observations) with env.obs_history = 2: the learner and the policy take 6
+    inputs, the policy file says so, and evaluating it needs no further argument."""
+    config = pendulum_config(total_steps=1500, eval_every=1500, eval_episodes=1).override("env.obs_history", 2)
+    result = td3walker.train(config, tmp_path / "run", tensorboard=False)
+    policy = td3walker.load_policy(result.policy_path)
+    assert policy.obs_dim == 6 and policy.obs_history == 2
+    assert td3walker.evaluate(policy, episodes=1, seed=5).episodes == 1
+    evaluations = read_csv(tmp_path / "run" / "evaluations.csv")
+    assert len(evaluations) == 1
