@@ -1,11 +1,12 @@
 """Milestones of one training run, to set beside a paper's learning curve.
 
-    python benchmarks/curve_report.py runs/hardcore-seed0 [--every 500] [--fresh 50 --fresh-every 4]
+    python benchmarks/curve_report.py runs/hardcore-seed0 [--every 500 | --every-steps 250000] [--fresh 50 --fresh-every 4]
 
 Prints two markdown tables: the first evaluation at or above 250, 280 and 300 (env steps,
 episodes, wall hours), and the 100-episode moving average of the true training return every
 ``--every`` episodes with the env steps and wall hours at that point (the paper's figures
-plot the return per episode).
+plot the return per episode), or with ``--every-steps N`` at the first episode to end at or past
+every N env steps, to set runs whose episodes differ in length side by side at equal budgets.
 
 With ``--fresh N`` it also plays every ``--fresh-every``-th evaluated policy (and the best) of
 RUN_DIR/eval-policies/ on N fresh episodes (seeds 3,000,000 and up, the ones
@@ -33,13 +34,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--every", type=int, default=500, help="episodes between rows of the second table")
+    parser.add_argument("--every-steps", type=int, default=0, metavar="N",
+                        help="rows at the first episode ending at or past every N env steps instead")
     parser.add_argument("--fresh", type=int, default=0, metavar="N", help="re-evaluate policies on N fresh episodes")
     parser.add_argument("--fresh-every", type=int, default=4, metavar="K", help="every K-th evaluated policy")
     parser.add_argument("--fresh-from", type=int, default=0, metavar="STEPS",
                         help="only policies evaluated at or after this many env steps")
     args = parser.parse_args()
-    if args.every < 1 or args.fresh < 0 or args.fresh_every < 1:
-        parser.error("--every and --fresh-every must be >= 1, --fresh >= 0")
+    if args.every < 1 or args.fresh < 0 or args.fresh_every < 1 or args.every_steps < 0:
+        parser.error("--every and --fresh-every must be >= 1, --fresh and --every-steps >= 0")
     episodes, evals = load_run_curves(args.run_dir)
     if not episodes:
         parser.error(f"{args.run_dir} has no finished episode yet")
@@ -61,7 +64,12 @@ def main() -> None:
     average = moving_average(np.array([r["return"] for r in episodes]), 100)
     print("\n| episode | env steps | wall hours | 100-episode mean return | falls in those 100 |")
     print("|---|---|---|---|---|")
-    marks = list(range(args.every, len(episodes) + 1, args.every))
+    if args.every_steps:
+        steps = np.array([r["env_steps"] for r in episodes])
+        targets = range(args.every_steps, int(steps[-1]) + 1, args.every_steps)
+        marks = [int(np.searchsorted(steps, target)) + 1 for target in targets]
+    else:
+        marks = list(range(args.every, len(episodes) + 1, args.every))
     if not marks or marks[-1] != len(episodes):
         marks.append(len(episodes))
     for n in marks:

@@ -40,6 +40,19 @@ def test_curve_report_reads_the_committed_hardcore_run():
     assert row_300 == "| 300 | - | - | - | - |"
 
 
+def test_curve_report_rows_at_equal_env_steps():
+    run = BENCHMARKS / "learning-runs" / "hardcore-seed0"
+    out = subprocess.run([sys.executable, str(BENCHMARKS / "curve_report.py"), str(run), "--every-steps", "500000"],
+                         capture_output=True, text=True, check=True).stdout
+    table = out[out.index("| episode |"):].splitlines()[2:]  # the second table: episode, env steps, ...
+    rows = [line.split(" | ") for line in table if line.startswith("| ")]
+    steps = [int(r[1]) for r in rows]
+    assert [s // 500_000 for s in steps] == [1, 2, 3, 3]  # past 500k, 1M, 1.5M, and the last episode
+    episodes = (run / "episodes.csv").read_text().splitlines()[1:]
+    first_past_1m = next(line for line in episodes if int(line.split(",")[1]) >= 1_000_000)
+    assert rows[1][0] == "| " + first_past_1m.split(",")[0]
+
+
 def test_average_report_plays_single_and_averaged_policies(tmp_path):
     import numpy as np
     from test_policy import write_run_policies
