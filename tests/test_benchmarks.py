@@ -97,3 +97,35 @@ def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
     card = (out / "test-policy.md").read_text()
     assert "the weight average of the 2 policies the run evaluated from 2000 to 3000 env steps" in card
     assert (out / "test-policy.png").stat().st_size > 0
+
+
+def test_falls_report_counts_every_episode_and_matches_evaluate():
+    import td3walker
+
+    out = subprocess.run([sys.executable, str(BENCHMARKS / "falls.py"), "BipedalWalkerHardcore-v3", "--episodes", "4",
+                          "--seed", "12000000"], capture_output=True, text=True, check=True).stdout
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in out.splitlines() if line.startswith("| ")}
+    counts = {outcome: int(cells[0]) for outcome, cells in rows.items() if outcome != "outcome"}
+    assert counts.pop("all") == 4 and sum(counts.values()) == 4
+    expected = td3walker.evaluate("BipedalWalkerHardcore-v3", episodes=4, seed=12_000_000)
+    assert float(rows["all"][2]) == round(expected.mean, 1)
+    assert float(rows["all"][3].rstrip(" |")) == round(expected.mean_length)
+    assert counts["goal"] == sum(expected.reached_goal)
+
+
+def test_falls_report_tells_the_obstacles_apart():
+    from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP
+    from td3walker.envs import make_env
+
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        from falls import obstacles
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    env = make_env("BipedalWalkerHardcore-v3")
+    env.reset(seed=12_000_000)
+    found = obstacles(env.unwrapped)
+    widths = {kind: {round((x_max - x_min) / TERRAIN_STEP) for k, x_min, x_max in found if k == kind}
+              for kind in ("stump", "stairs", "pit")}
+    assert widths == {"stump": {1, 2}, "stairs": {4}, "pit": {1}}
+    assert sum(k == "pit" for k, _, _ in found) % 2 == 0  # a pit has two walls
