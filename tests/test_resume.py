@@ -170,7 +170,8 @@ def test_branch_bad_input(tmp_path, capsys):
                     tensorboard=False)
     changed = {"env.id": "MountainCarContinuous-v0", "algorithm.hidden_width": 64, "algorithm.hidden_depth": 3,
                "algorithm.fork_model_width": 8, "algorithm.replay_size": 20_000, "algorithm.keep_successes_every": 2,
-               "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0, "training.seed": 5}
+               "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0, "training.seed": 5,
+               "env.obs_history": 2}
     assert sorted(changed) == sorted(BRANCH_FIXED)
     for key, value in changed.items():
         with pytest.raises(TD3WalkerError, match=f"cannot change {key} "):
