@@ -57,8 +57,9 @@ def where_it_fell(walker, reach: float) -> str:
 
 def main() -> None:
     import td3walker
-    from td3walker.envs import is_bipedal_walker, make_env
+    from td3walker.envs import is_bipedal_walker
     from td3walker.errors import TD3WalkerError
+    from td3walker.evaluate import run_episodes
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("policy", help="a policy file, run directory or env id")
@@ -68,26 +69,24 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1 or args.reach < 0:
         parser.error("--episodes must be >= 1 and --reach >= 0")
+
+    nearest = {}  # episode -> the obstacle nearest the hull where it ended (read for falls only)
+
+    def record(i: int, env) -> None:
+        if not is_bipedal_walker(env):
+            parser.error(f"{args.policy} is for {policy.env_id}, not a BipedalWalker")
+        nearest[i] = where_it_fell(env.unwrapped, args.reach)
+
     try:
         policy = td3walker.load_policy(args.policy)
-        env = make_env(policy.env_id, obs_history=policy.obs_history)
+        result = run_episodes(policy, policy.env_id, args.episodes, args.seed, policy=policy, on_episode_end=record)
     except TD3WalkerError as exc:
         parser.error(str(exc))
-    if not is_bipedal_walker(env):
-        parser.error(f"{args.policy} is for {policy.env_id}, not a BipedalWalker")
     returns, lengths = defaultdict(list), defaultdict(list)
-    for i in range(args.episodes):
-        obs, _ = env.reset(seed=args.seed + i)
-        total, length, done, info = 0.0, 0, False, {}
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy(obs))
-            total, length = total + info["true_reward"], length + 1
-            done = terminated or truncated
-        outcome = ("goal" if info["reached_goal"] else "time limit") if not info["fell"] \
-            else f"fall: {where_it_fell(env.unwrapped, args.reach)}"
+    for i, (total, length, goal) in enumerate(zip(result.returns, result.lengths, result.reached_goal)):
+        outcome = f"fall: {nearest[i]}" if result.fell[i] else "goal" if goal else "time limit"
         returns[outcome].append(total)
         lengths[outcome].append(length)
-    env.close()
 
     print(f"{args.policy} on {policy.env_id}, {args.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1})\n")
     print("| outcome | episodes | share | mean return | mean length |")
@@ -96,9 +95,7 @@ def main() -> None:
         values, steps = returns.get(outcome, []), lengths.get(outcome, [])
         mean, length = (f"{np.mean(values):.1f}", f"{np.mean(steps):.0f}") if values else ("-", "-")
         print(f"| {outcome} | {len(values)} | {len(values) / args.episodes:.0%} | {mean} | {length} |")
-    every = [r for values in returns.values() for r in values]
-    every_length = [n for steps in lengths.values() for n in steps]
-    print(f"| all | {len(every)} | 100% | {np.mean(every):.1f} | {np.mean(every_length):.0f} |")
+    print(f"| all | {result.episodes} | 100% | {result.mean:.1f} | {result.mean_length:.0f} |")
 
 
 if __name__ == "__main__":
