@@ -19,9 +19,9 @@ def test_shipped_v3_policy_loads_by_env_id_and_walks():
 
 def test_shipped_hardcore_policy_loads_by_env_id_and_clears_the_course():
     policy = td3walker.load_policy("BipedalWalkerHardcore-v3")
-    assert policy.env_id == "BipedalWalkerHardcore-v3" and policy.layers[0]["w"].shape == (24, 190)
+    assert policy.env_id == "BipedalWalkerHardcore-v3" and policy.layers[0]["w"].shape == (24, 256)
     result = td3walker.evaluate("BipedalWalkerHardcore-v3", episodes=1, seed=0)
-    assert result.mean > 0, f"shipped hardcore policy scored {result.mean:.1f}"  # 287.5 and the goal when shipped
+    assert result.mean > 0, f"shipped hardcore policy scored {result.mean:.1f}"  # 306.8 and the goal when shipped
 
 
 def test_unknown_env_id_has_no_shipped_policy():
