@@ -66,20 +66,21 @@ def group_on_twin_devices(spec: td3.TD3Spec, state: td3.LearnerState, batches, e
 
 
 def twin_devices_updates(spec: td3.TD3Spec, state: td3.LearnerState, mesh: Mesh):
-    """A jitted function of (state, batches, eps) running UPDATES updates on the two devices,
-    and the state placed on them (critic-side leaves split on the twin axis)."""
+    """A jitted function of (state, batches, eps, groups) running ``groups`` groups of
+    updates on the two devices, and the state placed on them (critic-side leaves split on the
+    twin axis)."""
     def leaf_spec(path, leaf):
         critic_side = path[0].name in ("critic", "critic_target", "critic_opt")
         return P(AXIS) if critic_side and leaf.ndim >= 1 else P()
 
     specs = jax.tree_util.tree_map_with_path(leaf_spec, state)
 
-    def body(state, batches, eps):
+    def body(state, batches, eps, groups):
         step = lambda g, s: group_on_twin_devices(spec, s, batches, eps, g * spec.policy_delay)  # noqa: E731
-        return jax.lax.fori_loop(0, UPDATES // spec.policy_delay, step, state)
+        return jax.lax.fori_loop(0, groups, step, state)
 
     # out P() for the actor: device 0's copy is the one read back (device 1's is stale)
-    run = jax.jit(jax.shard_map(body, mesh=mesh, in_specs=(specs, P(), P()), out_specs=specs, check_vma=False))
+    run = jax.jit(jax.shard_map(body, mesh=mesh, in_specs=(specs, P(), P(), P()), out_specs=specs, check_vma=False))
     placed = jax.tree.map(lambda x, s: jax.device_put(x, NamedSharding(mesh, s)), state, specs)
     return run, placed
 
@@ -119,7 +120,7 @@ def matmul_chains(width: int, mesh: Mesh) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--widths", type=int, nargs="+", default=[120, 256])
-    parser.add_argument("--rounds", type=int, default=4)
+    parser.add_argument("--rounds", type=int, default=4, help="timing rounds (0: only the equality check)")
     args = parser.parse_args()
     mesh = Mesh(jax.devices()[:2], (AXIS,))
     rng = np.random.default_rng(0)
@@ -130,7 +131,7 @@ def main() -> None:
         data = replay_lib.Batch(*(jnp.asarray(rng.normal(size=shape).astype(np.float32))
                                   for shape in [(n, 24), (n, 4), (n,), (n, 24), (n,)]))
         replay = replay_lib.add(replay_lib.empty(n, 24, 4), data._replace(terminal=jnp.zeros(n)), jnp.int32(n))
-        one_device = jax.jit(lambda s, r: td3.run_updates(spec, s, r, jnp.int32(UPDATES), UPDATES))
+        one_device = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n, UPDATES))
         # the batches and noise run_updates draws, so that both compute the same updates
         _, sample_key, noise_key = jax.random.split(state.key, 3)
         batches = replay_lib.gather(replay, replay_lib.sample_indices(replay, sample_key, (UPDATES, spec.batch_size)))
@@ -138,16 +139,22 @@ def main() -> None:
         two_devices, placed = twin_devices_updates(spec, state, mesh)
         both = NamedSharding(mesh, P())
         batches2, eps2 = jax.device_put(batches, both), jax.device_put(eps, both)
-        reference, _ = one_device(state, replay)
-        result = two_devices(placed, batches2, eps2)
-        diff = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for name in ("actor", "critic")
-                   for a, b in zip(jax.tree.leaves(getattr(reference, name)), jax.tree.leaves(getattr(result, name))))
-        print(f"width {width}: largest parameter difference after {UPDATES} updates: {diff:.1e}")
+        groups = UPDATES // spec.policy_delay
+        for n in (spec.policy_delay, UPDATES):  # one group (rounding only), then all (Adam amplifies it)
+            reference, _ = one_device(state, replay, jnp.int32(n))
+            result = two_devices(placed, batches2, eps2, jnp.int32(n // spec.policy_delay))
+            diff = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for name in ("actor", "critic")
+                       for a, b in zip(jax.tree.leaves(getattr(reference, name)),
+                                       jax.tree.leaves(getattr(result, name))))
+            print(f"width {width}: largest parameter difference after {n} updates: {diff:.1e}")
+        n_all, g_all = jnp.int32(UPDATES), jnp.int32(groups)
         for r in range(args.rounds):
-            t1 = best_seconds(one_device, state, replay) / UPDATES * 1e3
-            t2 = best_seconds(two_devices, placed, batches2, eps2) / UPDATES * 1e3
+            t1 = best_seconds(one_device, state, replay, n_all) / UPDATES * 1e3
+            t2 = best_seconds(two_devices, placed, batches2, eps2, g_all) / UPDATES * 1e3
             print(f"  round {r}: one device {t1:.2f} ms/update, twin critics on two devices {t2:.2f} ms/update"
                   f" ({t2 / t1:.2f}x)")
+        if not args.rounds:
+            continue
         chains = matmul_chains(width, mesh)
         print("  matmul chain, us/step: " + ", ".join(f"{k} {v / UPDATES * 1e6:.0f}" for k, v in chains.items()))
 

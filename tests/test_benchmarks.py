@@ -3,6 +3,7 @@ package, so nothing else imports them)."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -51,6 +52,15 @@ def test_curve_report_rows_at_equal_env_steps():
     episodes = (run / "episodes.csv").read_text().splitlines()[1:]
     first_past_1m = next(line for line in episodes if int(line.split(",")[1]) >= 1_000_000)
     assert rows[1][0] == "| " + first_past_1m.split(",")[0]
+
+
+
+def test_twin_devices_computes_the_same_updates_as_one_device():
+    out = subprocess.run([sys.executable, str(BENCHMARKS / "twin_devices.py"), "--widths", "32", "--rounds", "0"],
+                         capture_output=True, text=True, check=True).stdout
+    after_one_group = re.search(r"difference after 2 updates: (\S+)", out)
+    assert after_one_group, out
+    assert float(after_one_group.group(1)) < 1e-5  # a wrong critic or target would be off by ~lr (1e-3)
 
 
 def test_average_report_plays_single_and_averaged_policies(tmp_path):
