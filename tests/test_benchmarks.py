@@ -54,7 +54,6 @@ def test_curve_report_rows_at_equal_env_steps():
     assert rows[1][0] == "| " + first_past_1m.split(",")[0]
 
 
-
 def test_twin_devices_computes_the_same_updates_as_one_device():
     out = subprocess.run([sys.executable, str(BENCHMARKS / "twin_devices.py"), "--widths", "32", "--rounds", "0"],
                          capture_output=True, text=True, check=True).stdout
