@@ -127,11 +127,12 @@ def main() -> None:
     for width in args.widths:
         spec = td3.TD3Spec(obs_dim=24, act_dim=4, action_low=(-1.0,) * 4, action_high=(1.0,) * 4, width=width)
         state = td3.init(spec, jax.random.PRNGKey(0))
-        n = 50_000
+        stored = 50_000
         data = replay_lib.Batch(*(jnp.asarray(rng.normal(size=shape).astype(np.float32))
-                                  for shape in [(n, 24), (n, 4), (n,), (n, 24), (n,)]))
-        replay = replay_lib.add(replay_lib.empty(n, 24, 4), data._replace(terminal=jnp.zeros(n)), jnp.int32(n))
-        one_device = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n, UPDATES))
+                                  for shape in [(stored, 24), (stored, 4), (stored,), (stored, 24), (stored,)]))
+        replay = replay_lib.add(replay_lib.empty(stored, 24, 4), data._replace(terminal=jnp.zeros(stored)),
+                                jnp.int32(stored))
+        one_device = jax.jit(lambda s, r, count: td3.run_updates(spec, s, r, count, UPDATES))
         # the batches and noise run_updates draws, so that both compute the same updates
         _, sample_key, noise_key = jax.random.split(state.key, 3)
         batches = replay_lib.gather(replay, replay_lib.sample_indices(replay, sample_key, (UPDATES, spec.batch_size)))
