@@ -18,6 +18,11 @@ every 10k steps):
   (reference TD3) or a fall reward of -10: candidate fixes for the reward cliff.
 - walker-quick: `walker` with learning from 2k env steps (not 10k) and the exploration noise
   decayed by 60k steps (not 150k): a candidate for solving in fewer steps.
+- walker-utd2: `walker` with two updates per env step (not one): another candidate for
+  solving in fewer steps, at the cost of update time.
+- walker-gamma-0.98 / walker-gamma-0.97: `walker` with a discount of 0.98 (RL Zoo's value for
+  TD3 on BipedalWalker) or 0.97, not 0.99: a shorter horizon, candidates for solving in fewer
+  steps and for a higher return.
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -50,6 +55,9 @@ VARIANTS = {
     "walker-fall-10": ("walker", ["env.fall_reward=-10.0"]),
     # a candidate for a shorter time to solve
     "walker-quick": ("walker", ["algorithm.learning_starts=2000", "noise.decay_steps=60000"]),
+    "walker-utd2": ("walker", ["algorithm.updates_per_step=2"]),
+    "walker-gamma-0.98": ("walker", ["algorithm.gamma=0.98"]),
+    "walker-gamma-0.97": ("walker", ["algorithm.gamma=0.97"]),
 }
 
 
