@@ -4,6 +4,7 @@
     python benchmarks/learning.py run --variants walker-baseline fall-only terminal-only noise-only --seeds 0
     python benchmarks/learning.py run --runs walker:1 walker-baseline:0 --jobs 2   # explicit pairs, in order
     python benchmarks/learning.py report            # table (markdown) and benchmarks/learning.png
+    python benchmarks/learning.py report --plot-variants walker walker-gamma-0.97 --out discount.png
 
 `run` trains each (variant, seed) with `td3walker train` into runs/learning/VARIANT-seedN (a
 finished run is kept, an interrupted one is resumed from its checkpoint), two at a time with --jobs 2, and copies each run's CSVs to
@@ -133,7 +134,7 @@ def fmt(value, pattern="{:.0f}"):
     return "-" if value is None else pattern.format(value)
 
 
-def report(out_png: Path) -> None:
+def report(out_png: Path, plotted: list[str]) -> None:
     sys.path.insert(0, str(ROOT))
     from td3walker.plots import plot_runs
 
@@ -162,7 +163,8 @@ def report(out_png: Path) -> None:
               f"{fmt(med('episodes_to_300'))} | {fmt(med('seconds_to_300'))} | "
               f"{statistics.median(r['best'] for r in group):.1f} | {statistics.median(r['final'] for r in group):.1f} | "
               f"{fmt(med('stable_share'), '{:.0%}')} | {fmt(med('worst_after'), '{:.1f}')} |")
-    plot_runs(dirs, out_png, x_axis="env_steps", window=50, title="BipedalWalker-v3: td3walker variants")
+    plot_runs([d for d in dirs if variant_of(d.name) in plotted], out_png, x_axis="env_steps", window=50,
+              title="BipedalWalker-v3: td3walker variants")
     print(f"\nplot: {out_png}")
 
 
@@ -178,6 +180,8 @@ def main() -> None:
                      help="explicit (variant, seed) pairs in this order, instead of --variants x --seeds")
     rep = sub.add_parser("report")
     rep.add_argument("--out", default=str(ROOT / "benchmarks" / "learning.png"))
+    rep.add_argument("--plot-variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS),
+                     help="the variants whose runs the plot overlays (default: all; the table has all)")
     args = parser.parse_args()
     if args.command == "run":
         jobs = [(v, s) for s in args.seeds for v in args.variants]
@@ -190,7 +194,7 @@ def main() -> None:
             for message in pool.map(lambda job: train_one(*job, args.steps), jobs):
                 print(message, flush=True)
     else:
-        report(Path(args.out))
+        report(Path(args.out), args.plot_variants)
 
 
 if __name__ == "__main__":
