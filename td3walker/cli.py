@@ -217,6 +217,8 @@ def cmd_presets(args) -> int:
             tricks.append(f"other rewards x{c.env.reward_scale:g}")
         if c.env.terminal_on_fall_only:
             tricks.append("terminal on fall only")
+        if c.algorithm.gamma != 0.99:
+            tricks.append(f"discount {c.algorithm.gamma:g}")
         if c.env.obs_history > 1:
             tricks.append(f"sees the last {c.env.obs_history} observations")
         if c.noise.schedule != "constant":

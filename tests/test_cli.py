@@ -57,10 +57,11 @@ def test_presets_lists_each(capsys):
     assert main(["presets"]) == 0
     out = capsys.readouterr().out
     for name, env, width in (("walker", "BipedalWalker-v3", "120"), ("hardcore", "BipedalWalkerHardcore-v3", "190"),
-                             ("walker-baseline", "BipedalWalker-v3", "120")):
+                             ("walker-baseline", "BipedalWalker-v3", "120"), ("walker-plus", "BipedalWalker-v3", "120")):
         line = next(l for l in out.splitlines() if l.split()[0] == name)
         assert env in line and width in line
     assert "plain TD3" in out and "terminal on fall only" in out
+    assert "discount 0.97" in next(l for l in out.splitlines() if l.startswith("walker-plus "))
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -21,6 +21,10 @@ def test_presets_exist_and_differ_as_documented():
     assert base.noise.schedule == "constant"
     assert base.algorithm == walker.algorithm  # only the improvements differ
     assert walker.training.preset == "walker"
+    v3_plus = TD3Config.preset("walker-plus")  # `walker` plus the shipped v3 policy's recipe
+    assert v3_plus.algorithm.gamma == 0.97 and v3_plus.training.average_from == 230_000
+    as_walker = v3_plus.override("algorithm.gamma", 0.99).override("training.average_from", 0)
+    assert as_walker.override("training.preset", "walker") == walker
 
 
 def test_toml_round_trip(tmp_path):
