@@ -14,11 +14,16 @@ With ``obs_history`` N > 1, the observation is the last N observations concatena
 first (gymnasium's ``FrameStackObservation``; the first one of an episode fills the history).
 This one is part of the policy, not of training: a policy trained with it is evaluated with it.
 
+Every BipedalWalker env is also wrapped in ``FreshWorldEachEpisode``: each reset builds a new
+Box2D world, so an episode depends on its seed and actions only, not on the episodes played
+before it in the same env (see the class).
+
 Evaluation always uses ``make_env(env_id)`` without the training wrappers. Nothing here knows about JAX.
 """
 
 from __future__ import annotations
 
+import Box2D
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_GRASS, TERRAIN_LENGTH, TERRAIN_STEP, BipedalWalker
@@ -32,6 +37,24 @@ GOAL_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP  # where gymnasium ends
 
 def is_bipedal_walker(env: gym.Env) -> bool:
     return isinstance(env.unwrapped, BipedalWalker)
+
+
+class FreshWorldEachEpisode(gym.Wrapper):
+    """Builds a new Box2D world at each reset.
+
+    gymnasium's BipedalWalker keeps one world for the env's life and only destroys and re-adds
+    its bodies at reset. The world's contact and broad-phase bookkeeping then depends on the
+    episodes before, and the same seed and actions can give another trajectory (measured on
+    BipedalWalker-v3: apart from the first step, or after 25-80 steps, then chaotically).
+    With a new world each episode, a resumed run rebuilds its unfinished episode exactly, and
+    an evaluation episode scores the same whichever episodes ran before it.
+    """
+
+    def reset(self, **kwargs):
+        walker = self.env.unwrapped
+        walker._destroy()  # its bodies leave the old world before that world is dropped
+        walker.world = Box2D.b2World()
+        return self.env.reset(**kwargs)
 
 
 class EpisodeOutcome(gym.Wrapper):
@@ -93,6 +116,8 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_
         env.close()
         raise EnvError("env.fall_reward, env.reward_scale and env.terminal_on_fall_only apply to BipedalWalker "
                        f"only, not '{env_id}'")
+    if is_bipedal_walker(env):
+        env = FreshWorldEachEpisode(env)
     env = EpisodeOutcome(env)
     if fall_reward != GYMNASIUM_FALL_REWARD or reward_scale != 1.0:
         env = TrainingReward(env, fall_reward, reward_scale)

@@ -129,3 +129,22 @@ def test_obs_history_is_the_last_n_observations_oldest_first(env_id):
         if terminated or truncated:
             break
     assert not walker or info["fell"]  # the walker's random episode ran to its fall
+
+
+def test_an_episode_depends_on_its_seed_and_actions_only():
+    # gymnasium keeps one Box2D world per env: without a new world each episode, after these
+    # two episodes the same seed and actions gave another first observation
+    used, fresh = make_env("BipedalWalker-v3"), make_env("BipedalWalker-v3")
+    for seed in (0, 1):
+        run_random(used, seed)
+    actions = 0.3 * np.random.default_rng(7).uniform(-1, 1, (300, 4))
+    obs_a, _ = used.reset(seed=7)
+    obs_b, _ = fresh.reset(seed=7)
+    for t, action in enumerate(actions):
+        np.testing.assert_array_equal(obs_a, obs_b, err_msg=f"step {t}")
+        obs_a, reward_a, end_a, _, _ = used.step(action)
+        obs_b, reward_b, end_b, _, _ = fresh.step(action)
+        assert (reward_a, end_a) == (reward_b, end_b)
+        if end_a:
+            break
+    assert t >= 40, "the episode ended too soon to show anything"

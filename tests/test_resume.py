@@ -117,6 +117,23 @@ def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
         {k: v for k, v in loop_b.items() if k != "wall_seconds"}
 
 
+def test_resume_rebuilds_an_unfinished_bipedal_walker_episode_exactly(tmp_path):
+    # the Box2D world of a resumed run is new; the straight run's has played the episodes before
+    walker = config().override("env.id", "BipedalWalker-v3").override("training.eval_every", 0)
+    td3walker.train(walker.override("training.total_steps", 2500), tmp_path / "straight", tensorboard=False)
+    td3walker.train(walker.override("training.total_steps", 1500), tmp_path / "source", tensorboard=False)
+    _, loop = read_checkpoint(tmp_path / "source")
+    assert loop["episodes"] >= 3 and loop["ep_length"] > 0  # played episodes before, stopped inside one
+    td3walker.resume(tmp_path / "source", total_steps=2500, tensorboard=False)
+    strip = lambda text: [line.rsplit(",", 1)[0] for line in text.splitlines()]  # noqa: E731  drop wall time
+    assert strip((tmp_path / "source" / "episodes.csv").read_text()) == \
+        strip((tmp_path / "straight" / "episodes.csv").read_text())
+    a, _ = read_checkpoint(tmp_path / "straight")
+    b, _ = read_checkpoint(tmp_path / "source")
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
 def test_branch_changes_settings_in_a_new_directory_and_leaves_the_source(tmp_path):
     source = tmp_path / "source"
     td3walker.train(config().override("training.total_steps", 2000), source, tensorboard=False)
