@@ -205,7 +205,7 @@ def cmd_average(args) -> int:
 
 
 def cmd_presets(args) -> int:
-    from td3walker.config import TD3Config, preset_names
+    from td3walker.config import AlgorithmConfig, TD3Config, preset_names
 
     print(f"{'preset':<18}{'env':<28}{'width':>6}  improvements")
     for name in preset_names():
@@ -217,7 +217,7 @@ def cmd_presets(args) -> int:
             tricks.append(f"other rewards x{c.env.reward_scale:g}")
         if c.env.terminal_on_fall_only:
             tricks.append("terminal on fall only")
-        if c.algorithm.gamma != 0.99:
+        if c.algorithm.gamma != AlgorithmConfig.gamma:  # the reference TD3's discount
             tricks.append(f"discount {c.algorithm.gamma:g}")
         if c.env.obs_history > 1:
             tricks.append(f"sees the last {c.env.obs_history} observations")

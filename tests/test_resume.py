@@ -39,6 +39,21 @@ def read_checkpoint(run_dir):
     return load_file(str(path)), loop
 
 
+def assert_same_arrays(run_a, run_b):
+    """Both runs' checkpoints hold the same arrays, bit for bit; returns their loop counters."""
+    a, loop_a = read_checkpoint(run_a)
+    b, loop_b = read_checkpoint(run_b)
+    assert sorted(a) == sorted(b)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    return loop_a, loop_b
+
+
+def episode_rows(run_dir):
+    """episodes.csv without its wall-time column."""
+    return [line.rsplit(",", 1)[0] for line in (run_dir / "episodes.csv").read_text().splitlines()]
+
+
 # keep_successes_every 3: episodes wait on the host before the buffer; fork_model_width 16: FORK's
 # model, its optimiser and the recent returns that set its weight are restored too; obs_history 2:
 # the resumed env's history of the unfinished episode is rebuilt
@@ -67,17 +82,12 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_success
 
     assert main(["train", "--resume", str(run_dir), "--quiet"]) == 0
 
-    a, loop_a = read_checkpoint(tmp_path / "straight")
-    b, loop_b = read_checkpoint(run_dir)
-    assert sorted(a) == sorted(b)
-    for name in a:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    loop_a, loop_b = assert_same_arrays(tmp_path / "straight", run_dir)
     for key in loop_a:
         if key != "wall_seconds":
             assert loop_a[key] == loop_b[key], key
     # the logs were appended, not overwritten: same episodes and evaluations as the straight run
-    strip = lambda text: [line.rsplit(",", 1)[0] for line in text.splitlines()]  # noqa: E731  drop wall time
-    assert strip((run_dir / "episodes.csv").read_text()) == strip((tmp_path / "straight" / "episodes.csv").read_text())
+    assert episode_rows(run_dir) == episode_rows(tmp_path / "straight")
     assert [l.split(",")[:3] for l in (run_dir / "evaluations.csv").read_text().splitlines()] == \
         [l.split(",")[:3] for l in (tmp_path / "straight" / "evaluations.csv").read_text().splitlines()]
 
@@ -108,11 +118,7 @@ def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
     td3walker.train(straight, tmp_path / "straight", tensorboard=False)
     td3walker.train(config().override("training.total_steps", 2000), tmp_path / "source", tensorboard=False)
     td3walker.branch(tmp_path / "source", tmp_path / "branch", {"training.total_steps": 3000}, tensorboard=False)
-    a, loop_a = read_checkpoint(tmp_path / "straight")
-    b, loop_b = read_checkpoint(tmp_path / "branch")
-    assert sorted(a) == sorted(b)
-    for name in a:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    loop_a, loop_b = assert_same_arrays(tmp_path / "straight", tmp_path / "branch")
     assert {k: v for k, v in loop_a.items() if k != "wall_seconds"} == \
         {k: v for k, v in loop_b.items() if k != "wall_seconds"}
 
@@ -125,13 +131,8 @@ def test_resume_rebuilds_an_unfinished_bipedal_walker_episode_exactly(tmp_path):
     _, loop = read_checkpoint(tmp_path / "source")
     assert loop["episodes"] >= 3 and loop["ep_length"] > 0  # played episodes before, stopped inside one
     td3walker.resume(tmp_path / "source", total_steps=2500, tensorboard=False)
-    strip = lambda text: [line.rsplit(",", 1)[0] for line in text.splitlines()]  # noqa: E731  drop wall time
-    assert strip((tmp_path / "source" / "episodes.csv").read_text()) == \
-        strip((tmp_path / "straight" / "episodes.csv").read_text())
-    a, _ = read_checkpoint(tmp_path / "straight")
-    b, _ = read_checkpoint(tmp_path / "source")
-    for name in a:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert episode_rows(tmp_path / "source") == episode_rows(tmp_path / "straight")
+    assert_same_arrays(tmp_path / "straight", tmp_path / "source")
 
 
 def test_branch_changes_settings_in_a_new_directory_and_leaves_the_source(tmp_path):
