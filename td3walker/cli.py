@@ -223,6 +223,8 @@ def cmd_presets(args) -> int:
             tricks.append(f"sees the last {c.env.obs_history} observations")
         if c.noise.schedule != "constant":
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}")
+        if c.algorithm.critic_layer_norm:
+            tricks.append("layer-normed critics")
         if c.algorithm.keep_successes_every > 1:
             tricks.append(f"stores 1 in {c.algorithm.keep_successes_every} episodes that do not fall")
         if c.training.average_from:

@@ -64,6 +64,9 @@ class AlgorithmConfig:
     # FORK's weight of those terms: 1 - (mean true return of the last 100 episodes) / this,
     # clipped to [0, 1], so it fades out as the walker nears this score.
     fork_fade_return: float = 300.0
+    # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
+    # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
+    critic_layer_norm: bool = False
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ BRANCH_FIXED = {  # settings a branch cannot change, and why
     "algorithm.hidden_width": "the checkpoint's array shapes",
     "algorithm.hidden_depth": "the checkpoint's array shapes",
     "algorithm.fork_model_width": "the checkpoint's array shapes",
+    "algorithm.critic_layer_norm": "what the checkpoint's critics compute",
     "algorithm.replay_size": "the checkpoint's array shapes",
     "algorithm.keep_successes_every": "the transitions waiting on the host",
     "algorithm.learning_starts": "the update count, counted from it",
@@ -87,7 +88,8 @@ def spec_from_config(config: TD3Config, obs_dim: int, act_dim: int, low: np.ndar
     return td3.TD3Spec(obs_dim, act_dim, tuple(map(float, low)), tuple(map(float, high)), width=a.hidden_width,
                        depth=a.hidden_depth, gamma=a.gamma, tau=a.tau, actor_lr=a.actor_lr, critic_lr=a.critic_lr,
                        batch_size=a.batch_size, target_noise=a.target_noise, target_noise_clip=a.target_noise_clip,
-                       policy_delay=a.policy_delay, fork_width=a.fork_model_width)
+                       policy_delay=a.policy_delay, fork_width=a.fork_model_width,
+                       critic_layer_norm=a.critic_layer_norm)
 
 
 def fork_weight(recent_returns, fade_return: float) -> float:

@@ -27,9 +27,17 @@ def init_mlp(key: jax.Array, sizes: list[int]) -> Params:
     return layers
 
 
-def mlp(params: Params, x: jax.Array) -> jax.Array:
+def layer_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
+    """Each row to zero mean and unit variance over its features (no learned scale or shift)."""
+    mean = x.mean(axis=-1, keepdims=True)
+    return (x - mean) * jax.lax.rsqrt(((x - mean) ** 2).mean(axis=-1, keepdims=True) + eps)
+
+
+def mlp(params: Params, x: jax.Array, normalise: bool = False) -> jax.Array:
+    """ReLU hidden layers; ``normalise``: a layer norm before each ReLU."""
     for layer in params[:-1]:
-        x = jax.nn.relu(x @ layer["w"] + layer["b"])
+        x = x @ layer["w"] + layer["b"]
+        x = jax.nn.relu(layer_norm(x) if normalise else x)
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
@@ -61,13 +69,14 @@ def actor_apply(params: Params, obs: jax.Array, scale: jax.Array, offset: jax.Ar
     return jnp.tanh(mlp(params, obs)) * scale + offset
 
 
-def twin_critic_apply(params: Params, obs: jax.Array, action: jax.Array) -> jax.Array:
+def twin_critic_apply(params: Params, obs: jax.Array, action: jax.Array, normalise: bool = False) -> jax.Array:
     """(Q1(s, a), Q2(s, a)) with shape (2, batch)."""
     x = jnp.concatenate([obs, action], axis=-1)
-    return jax.vmap(lambda p: mlp(p, x)[..., 0])(params)
+    return jax.vmap(lambda p: mlp(p, x, normalise)[..., 0])(params)
 
 
-def single_critic_apply(params: Params, index: int, obs: jax.Array, action: jax.Array) -> jax.Array:
+def single_critic_apply(params: Params, index: int, obs: jax.Array, action: jax.Array,
+                        normalise: bool = False) -> jax.Array:
     """Q_index(s, a) alone, with shape (batch,)."""
     one = jax.tree.map(lambda leaf: leaf[index], params)
-    return mlp(one, jnp.concatenate([obs, action], axis=-1))[..., 0]
+    return mlp(one, jnp.concatenate([obs, action], axis=-1), normalise)[..., 0]

@@ -40,6 +40,7 @@ class TD3Spec:
     target_noise_clip: float = 0.5
     policy_delay: int = 2
     fork_width: int = 0  # > 0: FORK's dynamics model, two hidden layers of this width (see fork_actor_loss)
+    critic_layer_norm: bool = False  # a layer norm before each ReLU of the critics (not in the paper)
 
     @property
     def scale(self) -> np.ndarray:
@@ -120,21 +121,21 @@ def target_actions(spec: TD3Spec, actor_target: Params, next_obs: jax.Array, eps
 
 def td_targets(spec: TD3Spec, critic_target: Params, reward, terminal, next_obs, next_action) -> jax.Array:
     """Eq. (2): y = r + gamma * (1 - terminal) * min_i Q_targ_i(s', a')."""
-    q_next = networks.twin_critic_apply(critic_target, next_obs, next_action).min(axis=0)
+    q_next = networks.twin_critic_apply(critic_target, next_obs, next_action, spec.critic_layer_norm).min(axis=0)
     return reward + spec.gamma * (1.0 - terminal) * q_next
 
 
-def critic_loss(critic: Params, obs, action, y) -> tuple[jax.Array, jax.Array]:
+def critic_loss(critic: Params, obs, action, y, normalise: bool = False) -> tuple[jax.Array, jax.Array]:
     """Eq. (3): each critic's mean squared error to y, summed over the two critics
     (their parameters are disjoint, so each gets its own MSE gradient)."""
-    q = networks.twin_critic_apply(critic, obs, action)
+    q = networks.twin_critic_apply(critic, obs, action, normalise)
     return ((q - y[None]) ** 2).mean(axis=1).sum(), q[0].mean()
 
 
 def actor_loss(spec: TD3Spec, actor: Params, critic: Params, obs) -> jax.Array:
     """Eq. (4): the actor ascends Q1(s, mu(s)); we descend its negative mean."""
     action = networks.actor_apply(actor, obs, jnp.asarray(spec.scale), jnp.asarray(spec.offset))
-    return -networks.single_critic_apply(critic, 0, obs, action).mean()
+    return -networks.single_critic_apply(critic, 0, obs, action, spec.critic_layer_norm).mean()
 
 
 # -- FORK (Wei & Ying 2021), as in TD3-FORK's BipedalWalkerHardcore solver; off by default --
@@ -159,7 +160,7 @@ def fork_actor_loss(spec: TD3Spec, actor: Params, critic: Params, model: Params,
     terms = []
     for step in range(3):
         action = networks.actor_apply(actor, obs, scale, offset)
-        terms.append(networks.single_critic_apply(critic, 0, obs, action).mean())
+        terms.append(networks.single_critic_apply(critic, 0, obs, action, spec.critic_layer_norm).mean())
         if step < 2:
             obs = jax.lax.stop_gradient(networks.mlp(model, jnp.concatenate([obs, action], axis=-1)))
     return -(terms[0] + weight * (terms[1] + 0.5 * terms[2]))
@@ -185,7 +186,7 @@ def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, e
     next_action = target_actions(spec, state.actor_target, batch.next_obs, eps)
     y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
     (loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
-        state.critic, batch.obs, batch.action, jax.lax.stop_gradient(y))
+        state.critic, batch.obs, batch.action, jax.lax.stop_gradient(y), spec.critic_layer_norm)
     updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
     critic = optax.apply_updates(state.critic, updates)
     fork = None if state.fork is None else model_update(spec, state.fork, batch)  # FORK: the model learns too

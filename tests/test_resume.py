@@ -189,7 +189,7 @@ def test_branch_bad_input(tmp_path, capsys):
     changed = {"env.id": "MountainCarContinuous-v0", "algorithm.hidden_width": 64, "algorithm.hidden_depth": 3,
                "algorithm.fork_model_width": 8, "algorithm.replay_size": 20_000, "algorithm.keep_successes_every": 2,
                "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0, "training.seed": 5,
-               "env.obs_history": 2}
+               "env.obs_history": 2, "algorithm.critic_layer_norm": True}
     assert sorted(changed) == sorted(BRANCH_FIXED)
     for key, value in changed.items():
         with pytest.raises(TD3WalkerError, match=f"cannot change {key} "):

@@ -21,11 +21,18 @@ def to_np(tree):
     return jax.tree.map(np.asarray, tree)
 
 
-def np_mlp(layers, x):
-    """Forward pass in float64 numpy; returns output and the hidden pre-activations."""
+def np_layer_norm(z):
+    return (z - z.mean(axis=-1, keepdims=True)) / np.sqrt(z.var(axis=-1, keepdims=True) + 1e-5)
+
+
+def np_mlp(layers, x, normalise=False):
+    """Forward pass in float64 numpy; returns output and the hidden pre-activations
+    (``normalise``: each hidden layer's, after a layer norm)."""
     pre = []
     for layer in layers[:-1]:
         z = x @ np.float64(layer["w"]) + np.float64(layer["b"])
+        if normalise:
+            z = np_layer_norm(z)
         pre.append(z)
         x = np.maximum(z, 0)
     return x @ np.float64(layers[-1]["w"]) + np.float64(layers[-1]["b"]), pre
@@ -40,8 +47,8 @@ def critic_i(critic, i):
     return [{"w": np.asarray(l["w"][i]), "b": np.asarray(l["b"][i])} for l in critic]
 
 
-def np_q(layers, obs, act):
-    return np_mlp(layers, np.concatenate([obs, act], axis=1))[0][:, 0]
+def np_q(layers, obs, act, normalise=False):
+    return np_mlp(layers, np.concatenate([obs, act], axis=1), normalise)[0][:, 0]
 
 
 @pytest.fixture
@@ -258,3 +265,28 @@ def test_twin_critic_is_two_independent_mlps(state, rng):
     q = np.asarray(networks.twin_critic_apply(state.critic, obs, act))
     for i in range(2):
         np.testing.assert_allclose(q[i], np_q(critic_i(state.critic, i), obs, act), rtol=1e-5, atol=1e-5)
+
+
+def test_layer_normed_critics_in_the_target_the_loss_and_the_actor_loss(state, rng):
+    """algorithm.critic_layer_norm: every hidden layer of both critics (online and target) is
+    normalised before its ReLU, in eq. (2)'s target, eq. (3)'s loss and eq. (4)'s Q1."""
+    spec = make_spec(critic_layer_norm=True)
+    obs = rng.standard_normal((BATCH, OBS)).astype(np.float32) * 3
+    act = rng.uniform(LOW, HIGH, (BATCH, ACT)).astype(np.float32)
+    reward = rng.standard_normal(BATCH).astype(np.float32)
+    terminal = (rng.random(BATCH) < 0.3).astype(np.float32)
+    q = [np_q(critic_i(state.critic, i), obs, act, normalise=True) for i in range(2)]
+    plain = np_q(critic_i(state.critic, 0), obs, act)
+    assert not np.allclose(q[0], plain, atol=1e-3)  # the norm changes Q at all
+
+    got = np.asarray(td3.td_targets(spec, state.critic, reward, terminal, obs, act))
+    np.testing.assert_allclose(got, reward + spec.gamma * (1 - terminal) * np.minimum(*q), rtol=1e-5, atol=1e-5)
+
+    y = rng.standard_normal(BATCH).astype(np.float32)
+    loss, q1_mean = td3.critic_loss(state.critic, obs, act, y, spec.critic_layer_norm)
+    np.testing.assert_allclose(loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-5)
+    np.testing.assert_allclose(q1_mean, q[0].mean(), rtol=1e-5, atol=1e-6)
+
+    mu = np_actor(to_np(state.actor), obs)
+    expected = -np_q(critic_i(state.critic, 0), obs, mu.astype(np.float32), normalise=True).mean()
+    np.testing.assert_allclose(td3.actor_loss(spec, state.actor, state.critic, obs), expected, rtol=1e-5, atol=1e-6)
