@@ -290,3 +290,12 @@ def test_layer_normed_critics_in_the_target_the_loss_and_the_actor_loss(state, r
     mu = np_actor(to_np(state.actor), obs)
     expected = -np_q(critic_i(state.critic, 0), obs, mu.astype(np.float32), normalise=True).mean()
     np.testing.assert_allclose(td3.actor_loss(spec, state.actor, state.critic, obs), expected, rtol=1e-5, atol=1e-6)
+
+    # and critic_update uses them: its loss is the layer-normed one of its own target
+    eps = np.zeros((BATCH, ACT), np.float32)
+    batch = replay_lib.Batch(obs, act, reward, obs, terminal)
+    next_action = np.asarray(td3.target_actions(spec, state.actor_target, obs, eps))
+    y = reward + spec.gamma * (1 - terminal) * np.minimum(
+        *[np_q(critic_i(state.critic_target, i), obs, next_action, normalise=True) for i in range(2)])
+    _, update_loss, _ = td3.critic_update(spec, state, batch, eps)
+    np.testing.assert_allclose(update_loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-4)
