@@ -59,7 +59,7 @@ VARIANTS = {
     "walker-utd2": ("walker", ["algorithm.updates_per_step=2"]),
     "walker-gamma-0.98": ("walker", ["algorithm.gamma=0.98"]),
     "walker-gamma-0.97": ("walker", ["algorithm.gamma=0.97"]),
-    # layer-normed critics, alone and with two updates per env step (which they are said to make stable)
+    # layer-normed critics, alone and with 2 or 4 updates per env step (which they are said to make stable)
     "walker-ln": ("walker", ["algorithm.critic_layer_norm=true"]),
     "walker-ln-utd2": ("walker", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=2"]),
     "walker-ln-utd4": ("walker", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=4"]),
