@@ -82,7 +82,10 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
 
 def read_loop_state(path: Path) -> dict:
     """The loop's JSON state of a checkpoint (env steps, episodes, ...), without its arrays."""
-    return _read(path, with_arrays=False)[0]["loop"]
+    loop = _read(path, with_arrays=False)[0]["loop"]
+    if "env_steps" not in loop:
+        raise CheckpointError(f"{path}: corrupt checkpoint metadata (missing loop.env_steps)")
+    return loop
 
 
 def _read(path: Path, with_arrays: bool) -> tuple[dict, dict[str, np.ndarray]]:
@@ -96,8 +99,12 @@ def _read(path: Path, with_arrays: bool) -> tuple[dict, dict[str, np.ndarray]]:
             tensors = {name: f.get_tensor(name) for name in f.keys()} if with_arrays else {}
     except (SafetensorError, OSError, ValueError, KeyError) as exc:
         raise CheckpointError(f"{path}: corrupt or truncated checkpoint ({exc})") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a td3walker checkpoint (format {meta.get('format')!r})")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else meta
+        raise CheckpointError(f"{path}: not a td3walker checkpoint (format {found!r})")
+    missing = [key for key in ("replay_capacity", "loop") if key not in meta]
+    if missing or not isinstance(meta["loop"], dict):
+        raise CheckpointError(f"{path}: corrupt checkpoint metadata (missing {', '.join(missing) or 'loop'})")
     return meta, tensors
 
 

@@ -11,6 +11,7 @@ from td3walker.errors import TD3WalkerError
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+DEMO_ENV = "BipedalWalker-v3"  # what `td3walker demo` plays when told nothing
 
 
 class _Parser(argparse.ArgumentParser):
@@ -73,8 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="watch a shipped policy walk",
                           description="Play the shipped policy for one episode and write a video of it.")
-    demo.add_argument("--env", default="BipedalWalker-v3", metavar="ID",
-                      help="BipedalWalker-v3 (default) or BipedalWalkerHardcore-v3")
+    demo.add_argument("--env", metavar="ID", help="BipedalWalker-v3 or BipedalWalkerHardcore-v3 "
+                      "(default: the --policy's own env, else BipedalWalker-v3)")
     demo.add_argument("--policy", metavar="POLICY", help="play this policy file or run directory instead")
     demo.add_argument("--out", metavar="FILE", help="video file, .mp4 or .gif (default: ENV-demo.mp4)")
     demo.add_argument("--seed", type=_non_negative_int, default=0, help="episode seed (default: 0)")
@@ -166,13 +167,14 @@ def cmd_demo(args) -> int:
 
     from td3walker.api import evaluate, load_policy, policy_path
 
-    path = policy_path(args.policy or args.env)
+    path = policy_path(args.policy or args.env or DEMO_ENV)
     policy = load_policy(path)
-    out = args.out or f"{args.env.lower()}-demo.mp4"
+    env_id = args.env or policy.env_id or DEMO_ENV
+    out = args.out or f"{env_id.lower()}-demo.mp4"
     start = time.perf_counter()
-    result = evaluate(policy, args.env, episodes=1, seed=args.seed, video=out)
+    result = evaluate(policy, env_id, episodes=1, seed=args.seed, video=out)
     outcome = "reached the goal" if result.goal_rate else "fell" if result.fall_rate else "ran out of time"
-    print(f"{args.env}, seed {args.seed}: return {result.mean:.1f} in {result.mean_length:.0f} steps, {outcome}")
+    print(f"{env_id}, seed {args.seed}: return {result.mean:.1f} in {result.mean_length:.0f} steps, {outcome}")
     print(f"video: {out}  ({time.perf_counter() - start:.1f} s to play and record; policy {path})")
     return 0
 
@@ -198,7 +200,10 @@ def cmd_average(args) -> int:
         raise TD3WalkerError(f"--out must be a .safetensors file, got '{out.name}'")
     policy = average(args.run_dir, args.from_step, args.to_step)
     steps = policy.metadata["averaged_steps"]
-    policy.save(out)
+    try:
+        policy.save(out)
+    except OSError as exc:
+        raise TD3WalkerError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
     print(f"averaged {len(steps)} policies of {args.run_dir} (env steps {min(steps)} to {max(steps)}): {out}")
     print(f"evaluate it: td3walker evaluate {out} --episodes 100")
     return 0

@@ -252,9 +252,14 @@ def validate(config: TD3Config) -> None:
     _check(noise.decay_steps >= 1, "noise.decay_steps", ">= 1", noise.decay_steps)
     _check(0.0 < noise.decay_rate <= 1.0, "noise.decay_rate", "in (0, 1]", noise.decay_rate)
     _check(tr.total_steps >= 1, "training.total_steps", ">= 1", tr.total_steps)
-    _check(tr.seed >= 0, "training.seed", ">= 0", tr.seed)
+    _check(0 <= tr.seed < 2**32, "training.seed", "in [0, 2**32)", tr.seed)  # what a JAX key holds
     _check(tr.eval_every >= 0, "training.eval_every", ">= 0 (0 turns evaluation off)", tr.eval_every)
     _check(tr.eval_episodes >= 1, "training.eval_episodes", ">= 1", tr.eval_episodes)
     _check(tr.checkpoint_every >= 0, "training.checkpoint_every", ">= 0", tr.checkpoint_every)
     _check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)
     _check(tr.average_from >= 0, "training.average_from", ">= 0 (0: no average)", tr.average_from)
+    for section in fields(config):  # no setting is meant to be infinite or NaN
+        for key in fields(getattr(config, section.name)):
+            value = getattr(getattr(config, section.name), key.name)
+            if isinstance(value, float):
+                _check(math.isfinite(value), f"{section.name}.{key.name}", "a finite number", value)

@@ -35,7 +35,7 @@ from td3walker import checkpoint, td3
 from td3walker import replay as replay_lib
 from td3walker.config import TD3Config
 from td3walker.envs import env_sizes, make_env
-from td3walker.errors import CheckpointError, TD3WalkerError
+from td3walker.errors import CheckpointError, ConfigError, TD3WalkerError
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
@@ -113,10 +113,12 @@ def default_run_dir(config: TD3Config) -> Path:
 
 
 class _StopFlag:
-    """Set by SIGINT/SIGTERM while training, so the loop can stop at a safe point."""
+    """Set by SIGINT/SIGTERM while training, so the loop can stop at a safe point. Once
+    ``saving`` is set, a signal is only noted: the run's files are being written."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
+        self.saving = False
         self._previous: dict[int, object] = {}
 
     def __enter__(self) -> "_StopFlag":
@@ -126,9 +128,11 @@ class _StopFlag:
         return self
 
     def _handle(self, signum, frame) -> None:
-        if self.signal is not None and signum == signal.SIGINT:
+        if self.saving:
+            print("td3walker: saving the run, a few seconds more", flush=True)
+        elif self.signal is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt  # a second Ctrl-C: the user really wants out
-        self.signal = signum
+        self.signal = self.signal or signum
 
     def __exit__(self, *exc) -> None:
         for sig, handler in self._previous.items():
@@ -142,8 +146,13 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
     if (run_dir / checkpoint.CHECKPOINT_NAME).exists() or (run_dir / POLICY_NAME).exists():
         raise TD3WalkerError(f"run directory {run_dir} already holds a run: choose another --run-dir, "
                              f"or continue it with --resume {run_dir}")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / CONFIG_NAME).write_text(config.to_toml())
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TD3WalkerError(f"--run-dir {run_dir} is a file, not a directory")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / CONFIG_NAME).write_text(config.to_toml())
+    except OSError as exc:
+        raise TD3WalkerError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
     loop = _Loop(config, run_dir, progress, tensorboard)
     loop.reset_env(seed=config.training.seed)
     return loop.run()
@@ -157,8 +166,10 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
     if not (run_dir / CONFIG_NAME).is_file():
         raise CheckpointError(f"{run_dir} is not a run directory (no {CONFIG_NAME})")
     config = TD3Config.from_toml(run_dir / CONFIG_NAME)
+    done = checkpoint.read_loop_state(run_dir / checkpoint.CHECKPOINT_NAME)["env_steps"]
+    if total_steps is None and done >= config.training.total_steps:
+        raise TD3WalkerError(f"{run_dir} has already trained its {done} env steps: raise its budget with --steps")
     if total_steps is not None:
-        done = checkpoint.read_loop_state(run_dir / checkpoint.CHECKPOINT_NAME)["env_steps"]
         if total_steps <= done:
             raise TD3WalkerError(f"--steps {total_steps} is not above the {done} env steps {run_dir} has trained")
         config = config.override("training.total_steps", total_steps)
@@ -221,6 +232,23 @@ def _flat(config: TD3Config) -> dict[str, object]:
     return {f"{section}.{key}": value for section, table in config.to_dict().items() for key, value in table.items()}
 
 
+def _empty_replay(capacity: int, obs_dim: int, act_dim: int) -> replay_lib.Replay:
+    """The buffer, or a ConfigError if it cannot fit in this machine's memory."""
+    need = capacity * (2 * obs_dim + act_dim + 2) * 4
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # not every OS tells
+        have = None
+    problem = (f"'algorithm.replay_size' {capacity:,} needs {need / 2**30:,.1f} GiB for its buffer, more than "
+               f"{'the' if have is None else f'the {have / 2**30:,.1f} GiB of'} memory this machine has")
+    if have is not None and need > have:
+        raise ConfigError(problem)
+    try:
+        return replay_lib.empty(capacity, obs_dim, act_dim)
+    except MemoryError:
+        raise ConfigError(problem) from None
+
+
 class _Loop:
     def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool, resuming: bool = False):
         self.config, self.run_dir = config, run_dir
@@ -231,7 +259,7 @@ class _Loop:
         self.spec = spec_from_config(c, obs_dim, act_dim, self.low, self.high)
         self.scale = (self.high - self.low) / 2
         self.state = td3.init(self.spec, jax.random.PRNGKey(t.seed))
-        self.replay = replay_lib.empty(c.algorithm.replay_size, obs_dim, act_dim)
+        self.replay = _empty_replay(c.algorithm.replay_size, obs_dim, act_dim)
         # a chunk of n env steps owes at most ceil(n * updates_per_step) updates
         self.max_updates = math.ceil(config.training.chunk_size * config.algorithm.updates_per_step)
         self.learn = td3.make_learn(self.spec, self.max_updates)
@@ -277,8 +305,13 @@ class _Loop:
         """Load learner, buffer and counters, cut the logs back to the checkpoint, and replay the
         unfinished episode's actions so the env is where the checkpoint left it."""
         self.state, self.replay, loop, arrays = checkpoint.load(path, self.state, self.config.algorithm.replay_size)
-        for key in ("env_steps", "episodes", "learning_episodes", "updates_dispatched", "best_eval",
-                    "ep_return", "ep_training_return", "ep_length", "last_return"):
+        counters = ("env_steps", "episodes", "learning_episodes", "updates_dispatched", "best_eval",
+                    "ep_return", "ep_training_return", "ep_length", "last_return")
+        missing = [key for key in counters + ("numpy_rng", "wall_seconds", "episode_reset") if key not in loop]
+        missing += [f"loop.{name}" for name in ("episode_actions", "actor.0.w") if name not in arrays]
+        if missing:
+            raise CheckpointError(f"{path}: corrupt checkpoint metadata (missing {', '.join(missing)})")
+        for key in counters:
             setattr(self, key, loop[key])
         self.recent_returns.extend(loop.get("recent_returns", []))
         self.successes_seen = loop.get("successes_seen", 0)
@@ -328,6 +361,9 @@ class _Loop:
             else:
                 noise = self.rng.normal(0.0, self.sigma(), self.spec.act_dim) * self.scale
                 action = np.clip(actor(self.obs) + noise, self.low, self.high).astype(np.float32)
+                if not np.isfinite(action).all():  # NaN would reach the physics engine and crash it
+                    raise TD3WalkerError(f"training diverged: the actor's action is not finite at env step "
+                                         f"{self.env_steps} (try a lower algorithm.actor_lr or critic_lr)")
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             self.episode_actions.append(action)
             if self.keep_every > 1:
@@ -383,8 +419,8 @@ class _Loop:
         t = self.config.training
         bar = _progress_bar(t.total_steps, self.env_steps, self.progress)
         interrupted = False
-        try:
-            with _StopFlag() as stop:
+        with _StopFlag() as stop:
+            try:
                 if self.actor is None:
                     self.actor = self.policy()
                 pending_metrics = None
@@ -426,17 +462,19 @@ class _Loop:
                     print(f"td3walker: waiting for the evaluation at step {self.pending_eval[2]} "
                           "(Ctrl-C again to skip it)", flush=True)
                 self.finish_evaluation()
-        except BaseException:
-            try:  # nothing trained is lost to a crash or a second Ctrl-C
-                self.drop_evaluation()
-                self.save_all(final=False)
-                print(f"td3walker: training stopped by an error; checkpoint and policy saved in {self.run_dir}")
-            except Exception as exc:  # the state itself may be what broke
-                print(f"td3walker: could not save the run after the error: {exc}")
-            raise
-        finally:
-            bar.close()
-        self.save_all(final=True)
+            except BaseException:
+                stop.saving = True  # nothing trained is lost to a crash or a second Ctrl-C
+                try:
+                    self.drop_evaluation()
+                    self.save_all(final=False)
+                    print(f"td3walker: training stopped by an error; checkpoint and policy saved in {self.run_dir}")
+                except Exception as exc:  # the state itself may be what broke
+                    print(f"td3walker: could not save the run after the error: {exc}")
+                raise
+            finally:
+                bar.close()
+            stop.saving = True  # a Ctrl-C now would cut the final checkpoint short
+            self.save_all(final=True)
         return RunResult(self.run_dir, self.env_steps, self.episodes, int(self.state.updates),
                          int(self.state.actor_updates), time.perf_counter() - self.wall_start,
                          self.best_eval, self.last_eval, interrupted, speed)

@@ -26,7 +26,7 @@ def load_run_curves(run_dir: Path) -> tuple[list[dict], list[dict]]:
     try:
         episodes = read_csv(episodes_csv)
         evals = read_csv(evals_csv) if evals_csv.is_file() else []
-    except (ValueError, KeyError) as exc:
+    except (ValueError, KeyError, TypeError) as exc:  # TypeError: a row cut short
         raise TD3WalkerError(f"{run_dir}: unreadable CSV ({exc})") from None
     return episodes, evals
 
@@ -45,12 +45,16 @@ def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | N
     out = Path(out)
     if out.suffix.lower() != ".png":
         raise TD3WalkerError(f"plot file must end in .png, got '{out.name}'")
+    if not out.parent.is_dir():
+        raise TD3WalkerError(f"cannot write the plot {out}: no folder {out.parent}")
+    curves = [load_run_curves(Path(run_dir)) for run_dir in run_dirs]
+    if not any(episodes for episodes, _ in curves):
+        raise TD3WalkerError(f"nothing to plot: no finished episode in {', '.join(map(str, run_dirs))}")
     labels = labels or [Path(d).name for d in run_dirs]
     many = len(run_dirs) > 6  # then the legend goes beside the axes, where it cannot hide curves
     fig, ax = plt.subplots(figsize=(12, 5.5) if many else (9, 5), dpi=110)
     colors = plt.get_cmap("tab20" if len(run_dirs) > 10 else "tab10").colors
-    for i, (run_dir, label) in enumerate(zip(run_dirs, labels)):
-        episodes, evals = load_run_curves(Path(run_dir))
+    for i, ((episodes, evals), label) in enumerate(zip(curves, labels)):
         if not episodes:
             continue
         color = colors[i % len(colors)]
@@ -77,6 +81,10 @@ def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | N
     else:
         ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
+    try:
+        fig.savefig(out)
+    except OSError as exc:
+        raise TD3WalkerError(f"cannot write the plot {out}: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
     return out

@@ -115,15 +115,17 @@ def load_policy_file(path: str | Path) -> Policy:
         raise PolicyFileError(f"{path}: safetensors file without td3walker metadata")
     try:
         meta = json.loads(raw_meta)
+        if not isinstance(meta, dict):
+            raise ValueError(f"metadata is {type(meta).__name__}, expected a JSON object")
         if meta.get("format") != FORMAT:
             raise ValueError(f"format is {meta.get('format')!r}, expected {FORMAT!r}")
         n_layers = len(meta["hidden_sizes"]) + 1
         layers = [{"w": tensors[f"actor.{i}.w"], "b": tensors[f"actor.{i}.b"]} for i in range(n_layers)]
         policy = Policy(layers, np.asarray(meta["action_low"]), np.asarray(meta["action_high"]),
                         {k: v for k, v in meta.items() if k not in _DERIVED})
+        _check_shapes(path, policy, meta)
     except (KeyError, ValueError, TypeError) as exc:
-        raise PolicyFileError(f"{path}: corrupt policy metadata or tensors ({exc})") from None
-    _check_shapes(path, policy, meta)
+        raise PolicyFileError(f"{path}: corrupt policy metadata or tensors (missing or bad {exc})") from None
     return policy
 
 

@@ -1,3 +1,5 @@
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -49,6 +51,17 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
         checkpoint.load(truncated, template, 300)
     with pytest.raises(CheckpointError, match="replay capacity"):
         checkpoint.load(path, template, 999)
+    from safetensors.numpy import save_file
+    for meta, message in (({"format": "td3walker-checkpoint-1", "replay_capacity": 300}, "missing loop"),
+                          ([1], "not a td3walker checkpoint")):
+        odd = tmp_path / "odd.safetensors"
+        save_file({"x": np.zeros(1, np.float32)}, str(odd), metadata={"td3walker": json.dumps(meta)})
+        with pytest.raises(CheckpointError, match=message):
+            checkpoint.load(odd, template, 300)
+        with pytest.raises(CheckpointError, match=message):
+            checkpoint.read_loop_state(odd)
+    with pytest.raises(CheckpointError, match="missing loop.env_steps"):
+        checkpoint.read_loop_state(path)  # saved above with an empty loop state
     wider = td3.init(td3.TD3Spec(3, 1, (-2.0,), (2.0,), width=16), jax.random.PRNGKey(0))
     with pytest.raises(CheckpointError, match="wrong shape"):
         checkpoint.load(path, wider, 300)

@@ -74,6 +74,12 @@ def test_presets_lists_each(capsys):
     (["train", "--set", "env.id=NoSuchEnv-v0", "--steps", "10"], "unknown or unusable env id 'NoSuchEnv-v0'"),
     (["train", "--steps", "0"], "--steps: expected a positive integer"),
     (["train", "--seed", "x"], "--seed: expected an integer >= 0"),
+    (["train", "--seed", str(2**64)], "'training.seed' must be in [0, 2**32)"),
+    (["train", "--set", "algorithm.updates_per_step=inf"], "'algorithm.updates_per_step' must be a finite number"),
+    (["train", "--set", "algorithm.replay_size=10000000000000", "--run-dir", "TMP/big"],
+     "'algorithm.replay_size' 10,000,000,000,000 needs"),
+    (["train", "--run-dir", "FILE"], "is a file, not a directory"),
+    (["average", "RUN", "--out", "FILE/a.safetensors"], "cannot write it"),
     (["evaluate", "/no/such/policy.safetensors"], "policy not found"),
     (["evaluate", "POLICY", "--env", "Pendulum-v1"], "'Pendulum-v1' has 3 and 1"),
     (["evaluate", "POLICY", "--env", "NoSuchEnv-v0"], "unknown or unusable env id"),
@@ -84,8 +90,11 @@ def test_presets_lists_each(capsys):
 def test_bad_input_is_one_line_and_exit_2(argv, message, walker_run, tmp_path, capsys):
     corrupt = tmp_path / "corrupt.safetensors"
     corrupt.write_bytes(b"garbage")
-    argv = [str(walker_run / "policy.safetensors") if a == "POLICY" else str(corrupt) if a == "CORRUPT" else a
-            for a in argv]
+    (tmp_path / "file").write_text("not a folder")
+    names = {"POLICY": walker_run / "policy.safetensors", "CORRUPT": corrupt, "RUN": walker_run,
+             "FILE": tmp_path / "file"}
+    argv = [a.replace("TMP", str(tmp_path)) for a in argv]
+    argv = [str(names[a]) if a in names else a.replace("FILE/", f"{tmp_path / 'file'}/") for a in argv]
     code = run_cli(argv)
     err = capsys.readouterr().err
     assert code == 2

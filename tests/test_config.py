@@ -79,6 +79,10 @@ def test_int_accepted_for_float_and_integral_float_for_int():
     ("env.reward_scale=0", "'env.reward_scale' must be a positive finite number"),
     ("env.reward_scale=inf", "'env.reward_scale' must be a positive finite number"),
     ("env.obs_history=0", "'env.obs_history' must be >= 1"),
+    ("algorithm.updates_per_step=inf", "'algorithm.updates_per_step' must be a finite number"),
+    ("algorithm.critic_lr=inf", "'algorithm.critic_lr' must be a finite number"),
+    ("noise.sigma=inf", "'noise.sigma' must be a finite number"),
+    ("training.seed=4294967296", "'training.seed' must be in [0, 2**32)"),
 ])
 def test_bad_values_name_the_key(text, message):
     with pytest.raises(ConfigError) as info:

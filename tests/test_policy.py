@@ -58,7 +58,7 @@ def test_bad_policy_files(tmp_path):
     truncated.write_bytes(good.read_bytes()[:-100])
     with pytest.raises(PolicyFileError):
         load_policy(truncated)
-    from safetensors.numpy import save_file
+    from safetensors.numpy import load_file, save_file
     save_file({"x": np.zeros(3, np.float32)}, str(tmp_path / "other.safetensors"))
     with pytest.raises(PolicyFileError, match="without td3walker metadata"):
         load_policy(tmp_path / "other.safetensors")
@@ -66,6 +66,13 @@ def test_bad_policy_files(tmp_path):
               metadata={"td3walker": json.dumps({"format": "td3walker-policy-1", "hidden_sizes": []})})
     with pytest.raises(PolicyFileError, match="corrupt policy"):
         load_policy(tmp_path / "meta.safetensors")
+    from safetensors import safe_open
+    with safe_open(str(good), framework="numpy") as f:
+        meta = json.loads(f.metadata()["td3walker"])
+    for broken in ({k: v for k, v in meta.items() if k != "obs_dim"}, [1]):
+        save_file(load_file(str(good)), str(tmp_path / "odd.safetensors"), metadata={"td3walker": json.dumps(broken)})
+        with pytest.raises(PolicyFileError, match="corrupt policy"):
+            load_policy(tmp_path / "odd.safetensors")
     with pytest.raises(PolicyFileError, match="holds no"):
         load_policy(tmp_path)  # a directory without a policy
 

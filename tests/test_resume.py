@@ -111,6 +111,30 @@ def test_resume_bad_input(tmp_path, capsys):
     assert "corrupt or truncated checkpoint" in capsys.readouterr().err
     assert main(["train", "--resume", str(tmp_path / "run"), "--seed", "3"]) == 2
     assert "drop --seed" in capsys.readouterr().err
+    ckpt.write_bytes(good)
+    evaluations = (tmp_path / "run" / "evaluations.csv").read_text()
+    assert main(["train", "--resume", str(tmp_path / "run")]) == 2  # finished: nothing to add to it
+    assert "has already trained its 600 env steps: raise its budget with --steps" in capsys.readouterr().err
+    assert (tmp_path / "run" / "evaluations.csv").read_text() == evaluations
+
+
+def test_a_second_ctrl_c_while_the_run_is_written_does_not_cut_it_short(tmp_path, monkeypatch, capsys):
+    import os
+
+    save = checkpoint.save
+
+    def interrupted_save(*args, **kwargs):  # the user presses Ctrl-C as the final checkpoint starts
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)
+        return save(*args, **kwargs)
+
+    monkeypatch.setattr(checkpoint, "save", interrupted_save)
+    short = config().override("training.total_steps", 600).override("training.eval_every", 0)
+    result = td3walker.train(short, tmp_path / "run", tensorboard=False)
+    assert result.env_steps == 600
+    assert "saving the run" in capsys.readouterr().out
+    assert checkpoint.read_loop_state(tmp_path / "run" / checkpoint.CHECKPOINT_NAME)["env_steps"] == 600
+    assert load_policy_file(tmp_path / "run" / "policy.safetensors").metadata["steps_trained"] == 600
 
 
 def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):

@@ -1,5 +1,7 @@
 """Shipped policies, the demo's video, and learning-curve plots."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -36,6 +38,24 @@ def test_demo_writes_a_video(tmp_path, capsys):
     assert out.stat().st_size > 10_000
     text = capsys.readouterr().out
     assert "return" in text and str(out) in text
+
+
+def test_demo_of_a_policy_plays_on_the_policys_own_env(tmp_path, monkeypatch, capsys):
+    import td3walker.api
+
+    played = {}
+
+    def fake_evaluate(policy, env_id, episodes, seed, video):  # the episode itself is tested above
+        played.update(env_id=env_id, video=video)
+        return SimpleNamespace(mean=1.0, mean_length=5, goal_rate=0.0, fall_rate=1.0)
+
+    monkeypatch.setattr(td3walker.api, "evaluate", fake_evaluate)
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--policy", "BipedalWalkerHardcore-v3"]) == 0
+    assert played == {"env_id": "BipedalWalkerHardcore-v3", "video": "bipedalwalkerhardcore-v3-demo.mp4"}
+    assert capsys.readouterr().out.startswith("BipedalWalkerHardcore-v3, seed 0")
+    assert main(["demo", "--out", "x.gif"]) == 0
+    assert played == {"env_id": "BipedalWalker-v3", "video": "x.gif"}
 
 
 def test_evaluate_video_gif_and_bad_video_names(tmp_path):
@@ -87,3 +107,13 @@ def test_plot_bad_input(tmp_path, capsys):
     write_run(tmp_path / "a")
     assert main(["plot", str(tmp_path / "a"), "--out", str(tmp_path / "x.jpg")]) == 2
     assert "must end in .png" in capsys.readouterr().err
+    assert main(["plot", str(tmp_path / "a"), "--out", str(tmp_path / "no" / "x.png")]) == 2
+    assert "no folder" in capsys.readouterr().err
+    write_run(tmp_path / "empty", n=0)
+    assert main(["plot", str(tmp_path / "empty"), "--out", str(tmp_path / "x.png")]) == 2
+    assert "no finished episode" in capsys.readouterr().err
+    with (tmp_path / "a" / "episodes.csv").open("a") as f:
+        f.write("31,3100,-100")  # a row cut short
+    assert main(["plot", str(tmp_path / "a"), "--out", str(tmp_path / "x.png")]) == 2
+    assert "unreadable CSV" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()

@@ -72,6 +72,15 @@ def test_refuses_to_overwrite_a_run(tmp_path):
         td3walker.train(config, tmp_path / "run", tensorboard=False)
 
 
+def test_a_diverged_learner_stops_with_a_clear_error_and_keeps_the_run(tmp_path):
+    config = pendulum_config(total_steps=3000, eval_every=0)
+    for key in ("algorithm.actor_lr", "algorithm.critic_lr"):
+        config = config.override(key, 1e30)
+    with pytest.raises(td3walker.errors.TD3WalkerError, match="training diverged: the actor's action is not finite"):
+        td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
+    assert (tmp_path / "run" / "checkpoint.safetensors").is_file()
+
+
 def stored_replay(run_dir):
     from safetensors.numpy import load_file
 
