@@ -125,7 +125,8 @@ def load_policy_file(path: str | Path) -> Policy:
                         {k: v for k, v in meta.items() if k not in _DERIVED})
         _check_shapes(path, policy, meta)
     except (KeyError, ValueError, TypeError) as exc:
-        raise PolicyFileError(f"{path}: corrupt policy metadata or tensors (missing or bad {exc})") from None
+        detail = f"no {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise PolicyFileError(f"{path}: corrupt policy metadata or tensors ({detail})") from None
     return policy
 
 
