@@ -96,7 +96,7 @@ def fork_batch(rng):
                             rng.standard_normal((BATCH, OBS)).astype(np.float32), np.zeros(BATCH, np.float32))
 
 
-@pytest.mark.parametrize("model_loss, counts", [(0.5, False), (0.01, True)])
+@pytest.mark.parametrize("model_loss, counts", [(0.5, False), (0.021, False), (0.019, True), (0.01, True)])
 def test_model_terms_count_only_once_the_model_loss_is_below_the_gate(fork_state, rng, model_loss, counts):
     spec = make_spec(fork_width=MODEL_WIDTH)
     batch = fork_batch(rng)

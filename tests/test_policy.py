@@ -33,6 +33,18 @@ def test_asymmetric_bounds():
     actions = policy(rng.standard_normal((200, 3)) * 100)
     assert actions[:, 0].min() >= 0.0 and actions[:, 0].max() <= 2.0
     assert actions[:, 1].min() >= -5.0 and actions[:, 1].max() <= 1.0
+    # the value: tanh of the MLP mapped onto the bounds, as the JAX actor that training uses computes it
+    import jax.numpy as jnp
+    from td3walker import networks
+    obs = rng.standard_normal((50, 3)).astype(np.float32)
+    x = obs
+    for layer in layers[:-1]:
+        x = np.maximum(x @ layer["w"] + layer["b"], 0.0)
+    expected = np.tanh(x @ layers[-1]["w"] + layers[-1]["b"]) * np.array([1.0, 3.0]) + np.array([1.0, -2.0])
+    np.testing.assert_allclose(policy(obs), expected, rtol=1e-5, atol=1e-6)
+    jax_actor = networks.actor_apply([{k: jnp.asarray(v) for k, v in l.items()} for l in layers], obs,
+                                     jnp.array([1.0, 3.0]), jnp.array([1.0, -2.0]))
+    np.testing.assert_allclose(policy(obs), np.asarray(jax_actor), rtol=1e-5, atol=1e-5)
 
 
 def test_save_load_round_trip_is_bit_exact(tmp_path):
@@ -89,8 +101,10 @@ def test_evaluate_reports_true_reward_statistics():
     policy = random_policy(np.random.default_rng(5))
     result = evaluate(policy, "BipedalWalker-v3", episodes=3, seed=11)
     assert result.episodes == 3 and result.seed == 11
-    assert result.min <= result.mean <= result.max
-    assert 0.0 <= result.fall_rate <= 1.0
+    assert result.mean == pytest.approx(np.mean(result.returns)) and result.std == pytest.approx(np.std(result.returns))
+    assert result.min == min(result.returns) and result.max == max(result.returns)
+    assert result.fall_rate == pytest.approx(np.mean(result.fell)) and result.fall_rate == 1.0  # random weights fall
+    assert result.goal_rate == 0.0
     for ret, fell in zip(result.returns, result.fell):
         if fell:
             assert ret < -90  # the true -100 of a fall is in the return, never the training -1

@@ -91,14 +91,24 @@ def write_run(folder, n=30, seed=0):
         "1000,10,40,1,39,41,0,0,100,10\n2000,20,90,1,89,91,0,0,100,20\n")
 
 
-def test_plot_overlays_runs(tmp_path, capsys):
+def test_plot_overlays_runs(tmp_path, capsys, monkeypatch):
+    from matplotlib.axes import Axes
+
     write_run(tmp_path / "a")
     write_run(tmp_path / "b", seed=1)
     out = tmp_path / "curves.png"
     assert main(["plot", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out), "--window", "5"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 5_000
+    drawn, draw = [], Axes.plot
+    monkeypatch.setattr(Axes, "plot", lambda self, *args, **kw: drawn.append(args) or draw(self, *args, **kw))
     plot_runs([tmp_path / "a"], tmp_path / "steps.png", x_axis="env_steps")
-    assert (tmp_path / "steps.png").exists()
+    assert (tmp_path / "steps.png").stat().st_size > 5_000
+    episodes, average, evaluations = drawn[:3]  # each episode, their moving average, the evaluations
+    np.testing.assert_array_equal(episodes[0], np.arange(1, 31) * 100)  # x: the env steps, not the episodes
+    np.testing.assert_array_equal(average[0], episodes[0])
+    np.testing.assert_allclose(average[1], moving_average(episodes[1], 100))
+    np.testing.assert_array_equal(evaluations[0], [1000, 2000])
+    np.testing.assert_array_equal(evaluations[1], [40, 90])
 
 
 def test_plot_bad_input(tmp_path, capsys):

@@ -81,11 +81,12 @@ def test_eq1_target_action_smoothing(state, rng):
 
 
 def test_eq1_noise_is_independent_per_dimension_and_has_sigma():
-    draws = np.asarray(td3.smoothing_noise(make_spec(target_noise=0.2), jax.random.PRNGKey(3), (8192, ACT)))
-    assert abs(draws.mean()) < 0.01
-    assert abs(draws.std() - 0.2) < 0.01
+    draws = np.asarray(td3.smoothing_noise(make_spec(target_noise=0.2), jax.random.PRNGKey(3), (65536, ACT)))
+    # per dimension, standard errors 0.0008 (mean), 0.0006 (std) and 0.004 (correlation): 4-5 of them
+    np.testing.assert_array_less(np.abs(draws.mean(axis=0)), 0.004)
+    np.testing.assert_array_less(np.abs(draws.std(axis=0) - 0.2), 0.003)
     corr = np.corrcoef(draws.T)
-    assert np.all(np.abs(corr[np.triu_indices(ACT, 1)]) < 0.06)
+    assert np.all(np.abs(corr[np.triu_indices(ACT, 1)]) < 0.02)
 
 
 def test_eq2_clipped_double_q_target(state, rng):
@@ -237,15 +238,21 @@ def test_run_updates_is_updates_on_fresh_batches_and_noise(state, rng, delay, do
     replay = filled_replay(rng)
     state = state._replace(updates=jnp.int32(done_before))
     max_count = count + 2
-    got, _ = jax.jit(lambda s, r: td3.run_updates(spec, s, r, count, max_count))(state, replay)
+    got, metrics = jax.jit(lambda s, r: td3.run_updates(spec, s, r, count, max_count))(state, replay)
     _, sample_key, noise_key = jax.random.split(state.key, 3)
     indices = replay_lib.sample_indices(replay, sample_key, (max_count, BATCH))
     eps = td3.smoothing_noise(spec, noise_key, (max_count, BATCH, ACT))
     assert len({tuple(np.asarray(row)) for row in indices}) == max_count
     assert int(np.asarray(indices).max()) < int(replay.size)
-    want = state
+    want, logged = state, []
     for i in range(count):
-        want, _ = td3.update(spec, want, replay_lib.gather(replay, indices[i]), eps[i])
+        want, out = td3.update(spec, want, replay_lib.gather(replay, indices[i]), eps[i])
+        logged.append([float(v) for v in out])
+    c_loss, a_loss, q_mean, did_actor = np.array(logged).T
+    np.testing.assert_allclose(metrics.critic_loss, c_loss.mean(), rtol=1e-4)  # what the logs show: means
+    np.testing.assert_allclose(metrics.q_mean, q_mean.mean(), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(metrics.actor_loss, a_loss[did_actor == 1].mean() if did_actor.any() else 0.0,
+                               rtol=1e-4, atol=1e-6)
     for a, b in zip(jax.tree.leaves(got[:6]), jax.tree.leaves(want[:6])):  # networks, targets, optimisers
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     assert int(got.updates) == done_before + count
@@ -291,11 +298,30 @@ def test_layer_normed_critics_in_the_target_the_loss_and_the_actor_loss(state, r
     expected = -np_q(critic_i(state.critic, 0), obs, mu.astype(np.float32), normalise=True).mean()
     np.testing.assert_allclose(td3.actor_loss(spec, state.actor, state.critic, obs), expected, rtol=1e-5, atol=1e-6)
 
-    # and critic_update uses them: its loss is the layer-normed one of its own target
-    eps = np.zeros((BATCH, ACT), np.float32)
-    batch = replay_lib.Batch(obs, act, reward, obs, terminal)
-    next_action = np.asarray(td3.target_actions(spec, state.actor_target, obs, eps))
-    y = reward + spec.gamma * (1 - terminal) * np.minimum(
-        *[np_q(critic_i(state.critic_target, i), obs, next_action, normalise=True) for i in range(2)])
-    _, update_loss, _ = td3.critic_update(spec, state, batch, eps)
-    np.testing.assert_allclose(update_loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-4)
+    # critic_update uses them: test_critic_update_is_eqs_1_to_3_on_the_target_networks[True]
+
+
+def apart(tree, rng, size=0.1):
+    """``tree`` with random noise added: target networks that differ from the online ones."""
+    return jax.tree.map(lambda x: x + size * jnp.asarray(rng.standard_normal(x.shape), jnp.float32), tree)
+
+
+@pytest.mark.parametrize("normalise", [False, True])
+def test_critic_update_is_eqs_1_to_3_on_the_target_networks(state, rng, normalise):
+    """critic_update's loss is eq. (3) against eq. (2)'s target, built from the target actor's
+    smoothed action (eq. 1) and the target critics, all computed here in numpy."""
+    spec = make_spec(critic_layer_norm=normalise, gamma=0.97, target_noise_clip=0.5)
+    state = state._replace(actor_target=apart(state.actor_target, rng, 0.3), critic_target=apart(state.critic_target, rng))
+    obs, next_obs = (rng.standard_normal((BATCH, OBS)).astype(np.float32) for _ in range(2))
+    act = rng.uniform(LOW, HIGH, (BATCH, ACT)).astype(np.float32)
+    reward = rng.standard_normal(BATCH).astype(np.float32)
+    terminal = (rng.random(BATCH) < 0.3).astype(np.float32)
+    eps = rng.standard_normal((BATCH, ACT)).astype(np.float32) * 0.4
+    next_action = np.clip(np_actor(to_np(state.actor_target), next_obs) + np.clip(eps, -0.5, 0.5) * (HIGH - LOW) / 2,
+                          LOW, HIGH)
+    q_next = [np_q(critic_i(state.critic_target, i), next_obs, next_action, normalise) for i in range(2)]
+    y = reward + 0.97 * (1 - terminal) * np.minimum(*q_next)
+    q = [np_q(critic_i(state.critic, i), obs, act, normalise) for i in range(2)]
+    _, loss, q1_mean = td3.critic_update(spec, state, replay_lib.Batch(obs, act, reward, next_obs, terminal), eps)
+    np.testing.assert_allclose(loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-4)
+    np.testing.assert_allclose(q1_mean, q[0].mean(), rtol=1e-5, atol=1e-6)
