@@ -40,6 +40,19 @@ def test_fall_is_terminal_and_penalty_replaced(terminal_on_fall_only):
     assert terminated and not truncated
 
 
+def test_leaving_the_course_backwards_is_a_fall():
+    env = make_env("BipedalWalker-v3", fall_reward=-1.0, terminal_on_fall_only=True)
+    env.reset(seed=0)
+    walker = env.unwrapped
+    dx = -1 - walker.hull.position[0]  # the whole walker to x = -1, behind the start, upright
+    for body in [walker.hull] + walker.legs:
+        body.position = (body.position[0] + dx, body.position[1])
+    _, reward, terminated, truncated, info = env.step(np.zeros(4))
+    assert not walker.game_over  # so it is the position that counts, as in gymnasium
+    assert info["fell"] and not info["reached_goal"] and terminated and not truncated
+    assert info["true_reward"] == -100.0 and reward == -1.0
+
+
 def test_unmodified_env_keeps_true_reward_and_termination():
     env = make_env("BipedalWalker-v3")
     _, reward, terminated, _, info = run_random(env, FALL_SEED)

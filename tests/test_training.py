@@ -88,6 +88,28 @@ def stored_replay(run_dir):
     return tensors["replay.obs"], tensors["replay.reward"]
 
 
+@pytest.mark.parametrize("schedule", ["linear", "exponential"])
+def test_exploration_is_uniform_until_learning_starts_then_follows_the_logged_schedule(tmp_path, schedule):
+    config = pendulum_config(total_steps=3000, eval_every=0)  # 200-step episodes, learning from step 1000
+    for key, value in (("noise.schedule", schedule), ("noise.sigma", 0.5), ("noise.sigma_final", 0.1),
+                       ("noise.decay_steps", 1000), ("noise.decay_rate", 0.8)):
+        config = config.override(key, value)
+    td3walker.train(config, tmp_path / "run", tensorboard=False)
+    episodes = read_csv(tmp_path / "run" / "episodes.csv")
+    assert [row["env_steps"] for row in episodes] == [200.0 * i for i in range(1, 16)]
+    # the sigma each episode ended with: counted from the first learning step (linear: per step,
+    # exponential: per episode since learning started), down to sigma_final
+    if schedule == "linear":
+        expected = [0.5 - 0.4 * min(max(200 * i - 1000, 0) / 1000, 1) for i in range(1, 16)]
+    else:
+        expected = [max(0.5 * 0.8 ** max(i - 6, 0), 0.1) for i in range(1, 16)]  # episode 6 is the first to learn
+    np.testing.assert_allclose([row["sigma"] for row in episodes], expected, rtol=1e-5)
+    from safetensors.numpy import load_file
+    actions = load_file(str(tmp_path / "run" / "checkpoint.safetensors"))["replay.action"][:1000, 0]
+    assert actions.min() > -2.0 and actions.max() < 2.0 and actions.min() < -1.98 and actions.max() > 1.98
+    assert abs(actions.mean()) < 0.15 and abs(actions.std() - 4 / np.sqrt(12)) < 0.07  # uniform on [-2, 2]
+
+
 def test_keep_successes_every_drops_all_but_one_in_n_successes(tmp_path):
     """Pendulum never falls: with keep_successes_every=3 the buffer holds episodes 1, 4, 7, 10
     of ten (200 steps each), in order, and nothing of the others."""
