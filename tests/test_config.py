@@ -13,10 +13,11 @@ def test_presets_exist_and_differ_as_documented():
     assert hardcore.env.id == "BipedalWalkerHardcore-v3" and hardcore.algorithm.hidden_width == 190
     assert hardcore.env.fall_reward == -1.0 and hardcore.env.terminal_on_fall_only
     plus = TD3Config.preset("hardcore-plus")  # the faithful preset plus switches, nothing else changed
-    assert plus.algorithm.hidden_width == 256
+    assert plus.algorithm.hidden_width == 256 and plus.algorithm.critic_layer_norm
     faithful = plus.override("training.average_from", 0).override("algorithm.hidden_width", 190)
+    faithful = faithful.override("algorithm.critic_layer_norm", False)
     assert faithful.override("training.preset", "hardcore") == hardcore
-    assert hardcore.training.average_from == 0 and plus.training.average_from == 1_000_000
+    assert hardcore.training.average_from == 0 and plus.training.average_from == 1_500_000
     assert base.env.fall_reward == -100.0 and not base.env.terminal_on_fall_only
     assert base.noise.schedule == "constant"
     assert base.algorithm == walker.algorithm  # only the improvements differ
