@@ -225,7 +225,6 @@ def validate(config: TD3Config) -> None:
     """Check every range; raise ConfigError naming the first key that is out of it."""
     env, alg, noise, tr = config.env, config.algorithm, config.noise, config.training
     _check(bool(env.id), "env.id", "a gymnasium env id", env.id)
-    _check(math.isfinite(env.fall_reward), "env.fall_reward", "a finite number", env.fall_reward)
     _check(0 < env.reward_scale < math.inf, "env.reward_scale", "a positive finite number", env.reward_scale)
     _check(env.obs_history >= 1, "env.obs_history", ">= 1 (1: the observation alone)", env.obs_history)
     _check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
@@ -259,7 +258,8 @@ def validate(config: TD3Config) -> None:
     _check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)
     _check(tr.average_from >= 0, "training.average_from", ">= 0 (0: no average)", tr.average_from)
     for section in fields(config):  # no setting is meant to be infinite or NaN
-        for key in fields(getattr(config, section.name)):
-            value = getattr(getattr(config, section.name), key.name)
+        table = getattr(config, section.name)
+        for key in fields(table):
+            value = getattr(table, key.name)
             if isinstance(value, float):
                 _check(math.isfinite(value), f"{section.name}.{key.name}", "a finite number", value)
