@@ -250,6 +250,8 @@ def validate(config: TD3Config) -> None:
     _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
     _check(noise.decay_steps >= 1, "noise.decay_steps", ">= 1", noise.decay_steps)
     _check(0.0 < noise.decay_rate <= 1.0, "noise.decay_rate", "in (0, 1]", noise.decay_rate)
+    _check(noise.schedule != "exponential" or noise.sigma_final <= noise.sigma, "noise.sigma_final",
+           f"<= noise.sigma ({noise.sigma}) with the exponential schedule, which decays down to it", noise.sigma_final)
     _check(tr.total_steps >= 1, "training.total_steps", ">= 1", tr.total_steps)
     _check(0 <= tr.seed < 2**32, "training.seed", "in [0, 2**32)", tr.seed)  # what a JAX key holds
     _check(tr.eval_every >= 0, "training.eval_every", ">= 0 (0 turns evaluation off)", tr.eval_every)
@@ -257,6 +259,8 @@ def validate(config: TD3Config) -> None:
     _check(tr.checkpoint_every >= 0, "training.checkpoint_every", ">= 0", tr.checkpoint_every)
     _check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)
     _check(tr.average_from >= 0, "training.average_from", ">= 0 (0: no average)", tr.average_from)
+    _check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
+           "0 when training.eval_every is 0 (it averages the evaluated policies)", tr.average_from)
     for section in fields(config):  # no setting is meant to be infinite or NaN
         table = getattr(config, section.name)
         for key in fields(table):

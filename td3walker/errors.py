@@ -19,3 +19,7 @@ class PolicyFileError(TD3WalkerError):
 
 class CheckpointError(TD3WalkerError):
     """Missing, corrupt or mismatching checkpoint."""
+
+
+class TrainingDiverged(TD3WalkerError):
+    """The learner's weights became NaN or infinite (usually too high learning rates)."""

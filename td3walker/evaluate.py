@@ -117,6 +117,14 @@ class VideoRecorder:
             raise TD3WalkerError(f"video file must end in .mp4 or .gif, got '{self.path.name}'")
         if not self.path.parent.is_dir():
             raise TD3WalkerError(f"folder for the video does not exist: {self.path.parent}")
+        existed = self.path.exists()
+        try:  # before the episode is played, not after
+            with open(self.path, "ab"):
+                pass
+        except OSError as exc:
+            raise TD3WalkerError(f"cannot write the video {self.path}: {exc.strerror or exc}") from None
+        if not existed:
+            self.path.unlink()
         self.frame_skip = frame_skip
         self.frames: list[np.ndarray] = []
         self.fps = 50
@@ -130,10 +138,13 @@ class VideoRecorder:
         import imageio.v2 as imageio
 
         fps = self.fps / self.frame_skip
-        if self.path.suffix.lower() == ".gif":
-            imageio.mimsave(self.path, self.frames, duration=1000 / fps, loop=0)
-        else:
-            imageio.mimsave(self.path, self.frames, fps=fps, macro_block_size=8)
+        try:
+            if self.path.suffix.lower() == ".gif":
+                imageio.mimsave(self.path, self.frames, duration=1000 / fps, loop=0)
+            else:
+                imageio.mimsave(self.path, self.frames, fps=fps, macro_block_size=8)
+        except OSError as exc:
+            raise TD3WalkerError(f"cannot write the video {self.path}: {exc.strerror or exc}") from None
         return self.path
 
 

@@ -23,7 +23,7 @@ import signal
 import threading
 import time
 from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, wait
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -35,7 +35,7 @@ from td3walker import checkpoint, td3
 from td3walker import replay as replay_lib
 from td3walker.config import TD3Config
 from td3walker.envs import env_sizes, make_env
-from td3walker.errors import CheckpointError, ConfigError, TD3WalkerError
+from td3walker.errors import CheckpointError, ConfigError, TD3WalkerError, TrainingDiverged
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
@@ -113,11 +113,13 @@ def default_run_dir(config: TD3Config) -> Path:
 
 
 class _StopFlag:
-    """Set by SIGINT/SIGTERM while training, so the loop can stop at a safe point. Once
-    ``saving`` is set, a signal is only noted: the run's files are being written."""
+    """Set by SIGINT/SIGTERM while training, so the loop can stop at a safe point (the end of
+    the chunk in hand). A second Ctrl-C sets ``hurry``: skip the evaluation being waited for.
+    Once ``saving`` is set, a signal is only noted: the run's files are being written."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
+        self.hurry = False
         self.saving = False
         self._previous: dict[int, object] = {}
 
@@ -131,7 +133,7 @@ class _StopFlag:
         if self.saving:
             print("td3walker: saving the run, a few seconds more", flush=True)
         elif self.signal is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt  # a second Ctrl-C: the user really wants out
+            self.hurry = True  # never raised mid-chunk: the checkpoint must match the buffer
         self.signal = self.signal or signum
 
     def __exit__(self, *exc) -> None:
@@ -148,13 +150,21 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
                              f"or continue it with --resume {run_dir}")
     if run_dir.exists() and not run_dir.is_dir():
         raise TD3WalkerError(f"--run-dir {run_dir} is a file, not a directory")
+    created = not run_dir.exists()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_NAME).write_text(config.to_toml())
     except OSError as exc:
         raise TD3WalkerError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
-    loop = _Loop(config, run_dir, progress, tensorboard)
-    loop.reset_env(seed=config.training.seed)
+    try:
+        loop = _Loop(config, run_dir, progress, tensorboard)
+        loop.reset_env(seed=config.training.seed)
+    except BaseException:  # e.g. an unknown env id: leave no run directory that holds no run
+        if created:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        else:
+            (run_dir / CONFIG_NAME).unlink(missing_ok=True)
+        raise
     return loop.run()
 
 
@@ -271,8 +281,11 @@ class _Loop:
         self.env_steps = self.episodes = self.learning_episodes = self.updates_dispatched = 0
         self.best_eval: float | None = None
         self.last_eval: EvalResult | None = None
-        self.eval_thread = ThreadPoolExecutor(1, thread_name_prefix="td3walker-eval")
         self.pending_eval: tuple[Future, Policy, int, int] | None = None  # (result, policy, env steps, episodes)
+        self.stop: _StopFlag | None = None
+        # while a chunk is in hand: the loop's part of a checkpoint as the chunk began, for the
+        # error path (the buffer and learner are still as they were then)
+        self.chunk_start: tuple[dict, dict[str, np.ndarray]] | None = None
         self.wall_start = time.perf_counter()
         self.learning_start: tuple[float, int] | None = None  # (clock, env steps) at the first update
         self.paused_seconds = 0.0  # time spent checkpointing or waiting for an evaluation, after learning started
@@ -362,8 +375,8 @@ class _Loop:
                 noise = self.rng.normal(0.0, self.sigma(), self.spec.act_dim) * self.scale
                 action = np.clip(actor(self.obs) + noise, self.low, self.high).astype(np.float32)
                 if not np.isfinite(action).all():  # NaN would reach the physics engine and crash it
-                    raise TD3WalkerError(f"training diverged: the actor's action is not finite at env step "
-                                         f"{self.env_steps} (try a lower algorithm.actor_lr or critic_lr)")
+                    raise TrainingDiverged(f"training diverged: the actor's action is not finite at env step "
+                                           f"{self.env_steps} (try a lower algorithm.actor_lr or critic_lr)")
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             self.episode_actions.append(action)
             if self.keep_every > 1:
@@ -420,6 +433,7 @@ class _Loop:
         bar = _progress_bar(t.total_steps, self.env_steps, self.progress)
         interrupted = False
         with _StopFlag() as stop:
+            self.stop = stop
             try:
                 if self.actor is None:
                     self.actor = self.policy()
@@ -427,6 +441,7 @@ class _Loop:
                 while self.env_steps < t.total_steps and stop.signal is None:
                     before = self.env_steps
                     n = self.chunk_length()
+                    self.chunk_start = self.loop_state(), self.loop_arrays()
                     chunk, n_new = self.collect(n, self.actor)
                     self.actor = self.policy()  # waits for the chunk in flight; one chunk old from here on
                     if pending_metrics is not None:
@@ -444,6 +459,7 @@ class _Loop:
                     self.state, self.replay, metrics = self.learn(self.state, self.replay, chunk, n_new, n_updates,
                                                                   weight)
                     self.updates_dispatched += n_updates
+                    self.chunk_start = None
                     pending_metrics = (metrics, weight) if n_updates else None
                     paused = time.perf_counter()
                     if t.eval_every and self.env_steps % t.eval_every == 0:
@@ -462,8 +478,13 @@ class _Loop:
                     print(f"td3walker: waiting for the evaluation at step {self.pending_eval[2]} "
                           "(Ctrl-C again to skip it)", flush=True)
                 self.finish_evaluation()
+            except TrainingDiverged:  # its weights are NaN: keep the last checkpoint and policies as they are
+                stop.saving = True
+                self.drop_evaluation()
+                print(f"td3walker: training diverged; {self.run_dir} keeps its last checkpoint and evaluated policies")
+                raise
             except BaseException:
-                stop.saving = True  # nothing trained is lost to a crash or a second Ctrl-C
+                stop.saving = True  # nothing trained is lost to a crash
                 try:
                     self.drop_evaluation()
                     self.save_all(final=False)
@@ -523,13 +544,29 @@ class _Loop:
                                   policy=policy)
             return result, time.perf_counter() - self.wall_start
 
-        self.pending_eval = (self.eval_thread.submit(evaluate), policy, self.env_steps, self.episodes)
+        future: Future = Future()
+
+        def run() -> None:
+            try:
+                future.set_result(evaluate())
+            except BaseException as exc:
+                future.set_exception(exc)
+
+        # a daemon thread: a skipped evaluation does not hold the process at exit
+        threading.Thread(target=run, name="td3walker-eval", daemon=True).start()
+        self.pending_eval = (future, policy, self.env_steps, self.episodes)
 
     def finish_evaluation(self) -> None:
         """Wait for the evaluation in flight, if any, then log it and keep its policy."""
         if self.pending_eval is None:
             return
         future, policy, env_steps, episodes = self.pending_eval
+        while not future.done():
+            if self.stop is not None and self.stop.hurry:  # a second Ctrl-C
+                print(f"td3walker: skipped the evaluation at step {env_steps}", flush=True)
+                self.pending_eval = None
+                return
+            wait([future], timeout=0.1)
         result, wall_seconds = future.result()
         self.pending_eval = None
         self.last_eval = result
@@ -549,15 +586,14 @@ class _Loop:
             average_evaluated_policies(self.run_dir, average_from).save(self.run_dir / AVERAGE_NAME)
 
     def drop_evaluation(self) -> None:
-        """After an error or a second Ctrl-C: keep the evaluation in flight if it is done and
-        well, else forget it without waiting."""
+        """After an error: keep the evaluation in flight if it is done and well, else forget
+        it without waiting."""
         if self.pending_eval is not None and self.pending_eval[0].done():
             try:
                 self.finish_evaluation()
             except Exception:
                 pass
         self.pending_eval = None
-        self.eval_thread.shutdown(wait=False, cancel_futures=True)
 
     def postfix(self) -> str:
         parts = []
@@ -595,8 +631,8 @@ class _Loop:
 
     def save_checkpoint(self) -> None:
         self.finish_evaluation()  # its result (best score) belongs to the state being saved
-        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, self.loop_state(),
-                        self.loop_arrays())
+        loop_state, loop_arrays = self.chunk_start or (self.loop_state(), self.loop_arrays())
+        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, loop_state, loop_arrays)
 
     def save_all(self, final: bool) -> None:
         try:
@@ -604,7 +640,6 @@ class _Loop:
             self.policy().save(self.run_dir / POLICY_NAME)
         finally:
             if final:
-                self.eval_thread.shutdown()
                 self.logger.close()
                 self.env.close()
 

@@ -137,6 +137,73 @@ def test_a_second_ctrl_c_while_the_run_is_written_does_not_cut_it_short(tmp_path
     assert load_policy_file(tmp_path / "run" / "policy.safetensors").metadata["steps_trained"] == 600
 
 
+@pytest.mark.parametrize("keep_successes_every", [1, 3])
+def test_a_crash_inside_a_chunk_saves_the_run_as_the_chunk_began_and_it_resumes_exactly(
+        tmp_path, monkeypatch, keep_successes_every):
+    import gymnasium as gym
+
+    from td3walker import loop as loop_module
+
+    straight = td3walker.train(config(keep_successes_every), tmp_path / "straight", tensorboard=False)
+
+    class CrashAt(gym.Wrapper):  # the physics engine fails at env step 1234 (chunks are 50 steps)
+        steps = 0
+
+        def step(self, action):
+            CrashAt.steps += 1
+            if CrashAt.steps == 1234:
+                raise RuntimeError("boom")
+            return self.env.step(action)
+
+    make_env = loop_module.make_env
+    monkeypatch.setattr(loop_module, "make_env", lambda *args, **kwargs: CrashAt(make_env(*args, **kwargs)))
+    run_dir = tmp_path / "crashed"
+    with pytest.raises(RuntimeError, match="boom"):
+        td3walker.train(config(keep_successes_every), run_dir, tensorboard=False)
+    _, loop = read_checkpoint(run_dir)
+    assert loop["env_steps"] == 1200  # where the chunk in hand began
+    monkeypatch.undo()
+
+    assert td3walker.resume(run_dir, tensorboard=False).env_steps == 5000
+    loop_a, loop_b = assert_same_arrays(tmp_path / "straight", run_dir)
+    assert {k: v for k, v in loop_a.items() if k != "wall_seconds"} == \
+        {k: v for k, v in loop_b.items() if k != "wall_seconds"}
+    assert episode_rows(run_dir) == episode_rows(tmp_path / "straight")
+    assert straight.env_steps == 5000
+
+
+def test_a_second_ctrl_c_skips_the_evaluation_being_waited_for(tmp_path, monkeypatch, capsys):
+    import os
+    import threading
+
+    from td3walker import loop as loop_module
+
+    release = threading.Event()
+
+    def slow_evaluation(*args, **kwargs):  # in the eval thread: the user presses Ctrl-C twice
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGINT)
+        release.wait(60)
+        raise RuntimeError("this evaluation was skipped: nobody reads it")
+
+    monkeypatch.setattr(loop_module, "run_episodes", slow_evaluation)
+    started = time.perf_counter()
+    try:
+        result = td3walker.train(config(), tmp_path / "run", tensorboard=False)
+    finally:
+        release.set()
+    assert time.perf_counter() - started < 30
+    assert result.interrupted and result.env_steps < 5000
+    out = capsys.readouterr().out
+    assert "waiting for the evaluation at step 1000" in out and "skipped the evaluation at step 1000" in out
+    assert not (tmp_path / "run" / "eval-policies").exists()
+    monkeypatch.undo()
+    _, loop = read_checkpoint(tmp_path / "run")
+    assert loop["env_steps"] == result.env_steps
+    assert td3walker.resume(tmp_path / "run", tensorboard=False).env_steps == 5000
+
+
 def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
     straight = config().override("training.total_steps", 3000)
     td3walker.train(straight, tmp_path / "straight", tensorboard=False)

@@ -1,5 +1,6 @@
 """Shipped policies, the demo's video, and learning-curve plots."""
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -71,6 +72,30 @@ def test_evaluate_video_gif_and_bad_video_names(tmp_path):
         td3walker.evaluate(falling, episodes=1, video=tmp_path / "x.avi")
     with pytest.raises(TD3WalkerError, match="does not exist"):
         td3walker.evaluate(falling, episodes=1, video=tmp_path / "no" / "x.mp4")
+
+
+def test_an_unwritable_video_is_a_clear_error_before_the_episode_is_played(tmp_path, monkeypatch):
+    import importlib
+
+    evaluate_module = importlib.import_module("td3walker.evaluate")  # td3walker.evaluate is also a function
+
+    def no_episode(*args, **kwargs):
+        raise AssertionError("the episode was played before the video file was checked")
+
+    monkeypatch.setattr(evaluate_module, "run_episodes", no_episode)
+    policy = td3walker.load_policy(shipped_policy_path("BipedalWalker-v3"))
+    (tmp_path / "taken.gif").mkdir()  # a folder where the file should go
+    for path in (Path("/proc/td3walker-test.gif"), tmp_path / "taken.gif"):
+        with pytest.raises(TD3WalkerError, match="cannot write the video"):
+            td3walker.evaluate(policy, episodes=1, video=path)
+    assert main(["evaluate", "BipedalWalker-v3", "--episodes", "1", "--video", str(tmp_path / "taken.gif")]) == 2
+    (tmp_path / "gone").mkdir()
+    recorder = evaluate_module.VideoRecorder(tmp_path / "gone" / "x.mp4")
+    assert not (tmp_path / "gone" / "x.mp4").exists()  # the check leaves no empty file behind
+    (tmp_path / "gone").rmdir()  # the folder disappears while the episode plays
+    recorder.frames = [np.zeros((16, 16, 3), np.uint8)]
+    with pytest.raises(TD3WalkerError, match="cannot write the video"):
+        recorder.write()
 
 
 def test_moving_average():

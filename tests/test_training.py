@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import td3walker
-from td3walker import TD3Config
+from td3walker import TD3Config, checkpoint
 from td3walker.logs import read_csv
 from td3walker.loop import updates_due
 
@@ -72,13 +72,32 @@ def test_refuses_to_overwrite_a_run(tmp_path):
         td3walker.train(config, tmp_path / "run", tensorboard=False)
 
 
-def test_a_diverged_learner_stops_with_a_clear_error_and_keeps_the_run(tmp_path):
-    config = pendulum_config(total_steps=3000, eval_every=0)
+def test_a_run_that_cannot_start_leaves_no_run_directory(tmp_path):
+    bad = pendulum_config(total_steps=300, eval_every=0).override("env.id", "NoSuchEnv-v0")
+    with pytest.raises(td3walker.errors.EnvError, match="NoSuchEnv-v0"):
+        td3walker.train(bad, tmp_path / "new" / "run", tensorboard=False)
+    assert not (tmp_path / "new" / "run").exists()
+    (tmp_path / "empty").mkdir()  # a folder the user made stays, as empty as it was
+    with pytest.raises(td3walker.errors.EnvError, match="NoSuchEnv-v0"):
+        td3walker.train(bad, tmp_path / "empty", tensorboard=False)
+    assert (tmp_path / "empty").is_dir() and not any((tmp_path / "empty").iterdir())
+
+
+def test_a_diverged_learner_stops_with_a_clear_error_and_keeps_the_last_checkpoint(tmp_path, capsys):
+    import re
+
+    config = pendulum_config(total_steps=3000, eval_every=0, checkpoint_every=100)
     for key in ("algorithm.actor_lr", "algorithm.critic_lr"):
         config = config.override(key, 1e30)
-    with pytest.raises(td3walker.errors.TD3WalkerError, match="training diverged: the actor's action is not finite"):
+    with pytest.raises(td3walker.errors.TrainingDiverged, match="training diverged: the actor's action is not finite") \
+            as error:
         td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
-    assert (tmp_path / "run" / "checkpoint.safetensors").is_file()
+    diverged_at = int(re.search(r"at env step (\d+)", str(error.value)).group(1))
+    # the NaN learner is not saved over the last checkpoint, nor shipped as the run's policy
+    saved_at = checkpoint.read_loop_state(tmp_path / "run" / "checkpoint.safetensors")["env_steps"]
+    assert 0 < saved_at <= diverged_at
+    assert not (tmp_path / "run" / "policy.safetensors").exists()
+    assert "keeps its last checkpoint" in capsys.readouterr().out
 
 
 def stored_replay(run_dir):
