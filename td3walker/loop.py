@@ -114,12 +114,14 @@ def default_run_dir(config: TD3Config) -> Path:
 
 class _StopFlag:
     """Set by SIGINT/SIGTERM while training, so the loop can stop at a safe point (the end of
-    the chunk in hand). A second Ctrl-C sets ``hurry``: skip the evaluation being waited for.
-    Once ``saving`` is set, a signal is only noted: the run's files are being written."""
+    the chunk in hand). A second signal, or one once the loop is ``winding_down``, sets
+    ``hurry``: skip the evaluation being waited for. While ``saving``, signals never raise:
+    the run's files are being written."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
         self.hurry = False
+        self.winding_down = False
         self.saving = False
         self._previous: dict[int, object] = {}
 
@@ -132,7 +134,7 @@ class _StopFlag:
     def _handle(self, signum, frame) -> None:
         if self.saving:
             print("td3walker: saving the run, a few seconds more", flush=True)
-        elif self.signal is not None and signum == signal.SIGINT:
+        if self.signal is not None or self.winding_down or self.saving:
             self.hurry = True  # never raised mid-chunk: the checkpoint must match the buffer
         self.signal = self.signal or signum
 
@@ -150,21 +152,15 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
                              f"or continue it with --resume {run_dir}")
     if run_dir.exists() and not run_dir.is_dir():
         raise TD3WalkerError(f"--run-dir {run_dir} is a file, not a directory")
-    created = not run_dir.exists()
+    loop = _Loop(config, run_dir, progress, tensorboard)  # env, learner, buffer: before anything is written
+    loop.reset_env(seed=config.training.seed)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / CONFIG_NAME).write_text(config.to_toml())
     except OSError as exc:
+        loop.env.close()
         raise TD3WalkerError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
-    try:
-        loop = _Loop(config, run_dir, progress, tensorboard)
-        loop.reset_env(seed=config.training.seed)
-    except BaseException:  # e.g. an unknown env id: leave no run directory that holds no run
-        if created:
-            shutil.rmtree(run_dir, ignore_errors=True)
-        else:
-            (run_dir / CONFIG_NAME).unlink(missing_ok=True)
-        raise
+    loop.logger = RunLogger(run_dir, tensorboard)
     return loop.run()
 
 
@@ -184,7 +180,7 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
             raise TD3WalkerError(f"--steps {total_steps} is not above the {done} env steps {run_dir} has trained")
         config = config.override("training.total_steps", total_steps)
         (run_dir / CONFIG_NAME).write_text(config.to_toml())
-    loop = _Loop(config, run_dir, progress, tensorboard, resuming=True)
+    loop = _Loop(config, run_dir, progress, tensorboard)
     loop.restore(run_dir / checkpoint.CHECKPOINT_NAME)
     return loop.run()
 
@@ -260,7 +256,7 @@ def _empty_replay(capacity: int, obs_dim: int, act_dim: int) -> replay_lib.Repla
 
 
 class _Loop:
-    def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool, resuming: bool = False):
+    def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool):
         self.config, self.run_dir = config, run_dir
         c, t = config, config.training
         self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, reward_scale=c.env.reward_scale,
@@ -275,7 +271,7 @@ class _Loop:
         self.learn = td3.make_learn(self.spec, self.max_updates)
         self.rng = np.random.default_rng(t.seed)
         self.tensorboard = tensorboard
-        self.logger = None if resuming else RunLogger(run_dir, tensorboard)
+        self.logger: RunLogger | None = None  # made once the run directory is written (train) or cut back (restore)
         self.progress = progress
         # loop counters
         self.env_steps = self.episodes = self.learning_episodes = self.updates_dispatched = 0
@@ -471,22 +467,27 @@ class _Loop:
                     bar.update(n)
                     bar.set_postfix_str(self.postfix(), refresh=False)
                 interrupted = stop.signal is not None
+                stop.winding_down = True
                 speed = self.learning_speed()
                 if t.eval_every and not interrupted and self.env_steps % t.eval_every:
                     self.start_evaluation()  # a final score for the final policy
                 if interrupted and self.pending_eval is not None:
+                    stop.saving = True  # the training is on disk before the wait (a SIGKILL may follow a SIGTERM)
+                    self.save_checkpoint(wait_for_evaluation=False)
+                    stop.saving = False
                     print(f"td3walker: waiting for the evaluation at step {self.pending_eval[2]} "
                           "(Ctrl-C again to skip it)", flush=True)
                 self.finish_evaluation()
-            except TrainingDiverged:  # its weights are NaN: keep the last checkpoint and policies as they are
+            except TrainingDiverged:  # the learner is NaN: keep the last checkpoint and policies as they are
                 stop.saving = True
-                self.drop_evaluation()
+                self.pending_eval = None
                 print(f"td3walker: training diverged; {self.run_dir} keeps its last checkpoint and evaluated policies")
                 raise
             except BaseException:
-                stop.saving = True  # nothing trained is lost to a crash
+                stop.winding_down = True  # nothing trained is lost to a crash
                 try:
                     self.drop_evaluation()
+                    stop.saving = True
                     self.save_all(final=False)
                     print(f"td3walker: training stopped by an error; checkpoint and policy saved in {self.run_dir}")
                 except Exception as exc:  # the state itself may be what broke
@@ -521,8 +522,9 @@ class _Loop:
         return Policy(td3.actor_numpy(self.state), self.low, self.high, self.policy_metadata())
 
     def policy_metadata(self) -> dict:
+        counted = self.chunk_start[0] if self.chunk_start else {"env_steps": self.env_steps, "episodes": self.episodes}
         return {"env_id": self.config.env.id, "preset": self.config.training.preset,
-                "steps_trained": self.env_steps, "episodes_trained": self.episodes,
+                "steps_trained": counted["env_steps"], "episodes_trained": counted["episodes"],
                 "seed": self.config.training.seed, "obs_history": self.config.env.obs_history,
                 "eval_score": self.last_eval.mean if self.last_eval else None}
 
@@ -537,6 +539,7 @@ class _Loop:
     def start_evaluation(self) -> None:
         """Evaluate the current actor in the background (after collecting the previous result)."""
         self.finish_evaluation()
+        self.check_finite()
         t = self.config.training
         policy = self.policy()
         def evaluate() -> tuple[EvalResult, float]:  # in the eval thread: numpy and the env only
@@ -586,14 +589,25 @@ class _Loop:
             average_evaluated_policies(self.run_dir, average_from).save(self.run_dir / AVERAGE_NAME)
 
     def drop_evaluation(self) -> None:
-        """After an error: keep the evaluation in flight if it is done and well, else forget
-        it without waiting."""
-        if self.pending_eval is not None and self.pending_eval[0].done():
+        """After an error: wait for the evaluation in flight (unless a signal says hurry) and
+        keep it if it went well, so that the checkpoint's best score includes it."""
+        if self.pending_eval is not None:
+            print(f"td3walker: training stopped by an error; waiting for the evaluation at step "
+                  f"{self.pending_eval[2]} (Ctrl-C to skip it)", flush=True)
             try:
                 self.finish_evaluation()
             except Exception:
                 pass
         self.pending_eval = None
+        if self.chunk_start is not None:  # the evaluation began before the chunk in hand
+            self.chunk_start[0]["best_eval"] = self.best_eval
+
+    def check_finite(self) -> None:
+        """Raise TrainingDiverged if any learner weight or optimiser moment is NaN or infinite."""
+        if not all(bool(np.isfinite(leaf).all()) for leaf in jax.tree_util.tree_leaves(self.state)
+                   if np.issubdtype(np.asarray(leaf).dtype, np.floating)):
+            raise TrainingDiverged(f"training diverged: the learner's weights are not finite at env step "
+                                   f"{self.env_steps} (try a lower algorithm.actor_lr or critic_lr)")
 
     def postfix(self) -> str:
         parts = []
@@ -629,8 +643,10 @@ class _Loop:
         return [np.array([row[k] for row in rows], np.float32).reshape((len(rows),) + shape)
                 for k, shape in enumerate(shapes)]
 
-    def save_checkpoint(self) -> None:
-        self.finish_evaluation()  # its result (best score) belongs to the state being saved
+    def save_checkpoint(self, wait_for_evaluation: bool = True) -> None:
+        if wait_for_evaluation:
+            self.finish_evaluation()  # its result (best score) belongs to the state being saved
+        self.check_finite()
         loop_state, loop_arrays = self.chunk_start or (self.loop_state(), self.loop_arrays())
         checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, loop_state, loop_arrays)
 

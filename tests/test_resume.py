@@ -169,32 +169,50 @@ def test_a_crash_inside_a_chunk_saves_the_run_as_the_chunk_began_and_it_resumes_
     assert {k: v for k, v in loop_a.items() if k != "wall_seconds"} == \
         {k: v for k, v in loop_b.items() if k != "wall_seconds"}
     assert episode_rows(run_dir) == episode_rows(tmp_path / "straight")
-    assert straight.env_steps == 5000
+    # the evaluation in flight at the crash (step 1000) was waited for, and counts for the best
+    assert [l.rsplit(",", 1)[0] for l in (run_dir / "evaluations.csv").read_text().splitlines()] == \
+        [l.rsplit(",", 1)[0] for l in (tmp_path / "straight" / "evaluations.csv").read_text().splitlines()]
+    for name in ("best.safetensors", "policy.safetensors"):
+        assert load_policy_file(run_dir / name).metadata == load_policy_file(tmp_path / "straight" / name).metadata
 
 
-def test_a_second_ctrl_c_skips_the_evaluation_being_waited_for(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("first, second", [(signal.SIGINT, signal.SIGINT), (signal.SIGTERM, signal.SIGTERM)])
+def test_a_second_signal_skips_the_evaluation_being_waited_for_and_the_run_is_saved_first(
+        tmp_path, monkeypatch, capsys, first, second):
     import os
     import threading
 
     from td3walker import loop as loop_module
 
-    release = threading.Event()
+    handled, release = threading.Event(), threading.Event()
+    handle = loop_module._StopFlag._handle
 
-    def slow_evaluation(*args, **kwargs):  # in the eval thread: the user presses Ctrl-C twice
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(0.5)
-        os.kill(os.getpid(), signal.SIGINT)
-        release.wait(60)
+    def noted(self, signum, frame):
+        handle(self, signum, frame)
+        handled.set()
+
+    seen = {}
+
+    def slow_evaluation(*args, **kwargs):  # in the eval thread: the user signals twice while it runs
+        os.kill(os.getpid(), first)
+        assert handled.wait(60)
+        deadline = time.time() + 60  # the loop stops at the end of its chunk and saves before it waits
+        while not (tmp_path / "run" / checkpoint.CHECKPOINT_NAME).exists() and time.time() < deadline:
+            time.sleep(0.05)
+        seen["saved before the wait"] = (tmp_path / "run" / checkpoint.CHECKPOINT_NAME).exists()
+        os.kill(os.getpid(), second)
+        release.wait(120)
         raise RuntimeError("this evaluation was skipped: nobody reads it")
 
+    monkeypatch.setattr(loop_module._StopFlag, "_handle", noted)
     monkeypatch.setattr(loop_module, "run_episodes", slow_evaluation)
-    started = time.perf_counter()
     try:
         result = td3walker.train(config(), tmp_path / "run", tensorboard=False)
+        assert not release.is_set()  # train returned while the evaluation still ran
     finally:
         release.set()
-    assert time.perf_counter() - started < 30
-    assert result.interrupted and result.env_steps < 5000
+    assert seen == {"saved before the wait": True}
+    assert result.interrupted and 1000 <= result.env_steps < 5000
     out = capsys.readouterr().out
     assert "waiting for the evaluation at step 1000" in out and "skipped the evaluation at step 1000" in out
     assert not (tmp_path / "run" / "eval-policies").exists()

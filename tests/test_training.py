@@ -89,13 +89,16 @@ def test_a_diverged_learner_stops_with_a_clear_error_and_keeps_the_last_checkpoi
     config = pendulum_config(total_steps=3000, eval_every=0, checkpoint_every=100)
     for key in ("algorithm.actor_lr", "algorithm.critic_lr"):
         config = config.override(key, 1e30)
-    with pytest.raises(td3walker.errors.TrainingDiverged, match="training diverged: the actor's action is not finite") \
+    with pytest.raises(td3walker.errors.TrainingDiverged, match=r"training diverged: .* not finite at env step \d+") \
             as error:
         td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
     diverged_at = int(re.search(r"at env step (\d+)", str(error.value)).group(1))
     # the NaN learner is not saved over the last checkpoint, nor shipped as the run's policy
     saved_at = checkpoint.read_loop_state(tmp_path / "run" / "checkpoint.safetensors")["env_steps"]
     assert 0 < saved_at <= diverged_at
+    from safetensors.numpy import load_file
+    saved = load_file(str(tmp_path / "run" / "checkpoint.safetensors"))
+    assert all(np.isfinite(array).all() for array in saved.values() if np.issubdtype(array.dtype, np.floating))
     assert not (tmp_path / "run" / "policy.safetensors").exists()
     assert "keeps its last checkpoint" in capsys.readouterr().out
 
