@@ -481,6 +481,8 @@ class _Loop:
             except TrainingDiverged:  # the learner is NaN: keep the last checkpoint and policies as they are
                 stop.saving = True
                 self.pending_eval = None
+                self.logger.close()
+                self.env.close()
                 print(f"td3walker: training diverged; {self.run_dir} keeps its last checkpoint and evaluated policies")
                 raise
             except BaseException:
