@@ -567,7 +567,7 @@ class _Loop:
             return
         future, policy, env_steps, episodes = self.pending_eval
         while not future.done():
-            if self.stop is not None and self.stop.hurry:  # a second Ctrl-C
+            if self.stop is not None and self.stop.hurry:  # a second signal
                 print(f"td3walker: skipped the evaluation at step {env_steps}", flush=True)
                 self.pending_eval = None
                 return
