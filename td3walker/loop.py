@@ -279,9 +279,10 @@ class _Loop:
         self.last_eval: EvalResult | None = None
         self.pending_eval: tuple[Future, Policy, int, int] | None = None  # (result, policy, env steps, episodes)
         self.stop: _StopFlag | None = None
-        # while a chunk is in hand: the loop's part of a checkpoint as the chunk began, for the
-        # error path (the buffer and learner are still as they were then)
-        self.chunk_start: tuple[dict, dict[str, np.ndarray]] | None = None
+        # while a chunk is in hand: the loop's part of a checkpoint as the chunk began (its state
+        # and what its arrays are made from), for the error path (the buffer and learner are
+        # still as they were then)
+        self.chunk_start: tuple[dict, tuple] | None = None
         self.wall_start = time.perf_counter()
         self.learning_start: tuple[float, int] | None = None  # (clock, env steps) at the first update
         self.paused_seconds = 0.0  # time spent checkpointing or waiting for an evaluation, after learning started
@@ -437,7 +438,7 @@ class _Loop:
                 while self.env_steps < t.total_steps and stop.signal is None:
                     before = self.env_steps
                     n = self.chunk_length()
-                    self.chunk_start = self.loop_state(), self.loop_arrays()
+                    self.chunk_start = self.loop_state(), self.array_sources()
                     chunk, n_new = self.collect(n, self.actor)
                     self.actor = self.policy()  # waits for the chunk in flight; one chunk old from here on
                     if pending_metrics is not None:
@@ -488,7 +489,7 @@ class _Loop:
             except BaseException:
                 stop.winding_down = True  # nothing trained is lost to a crash
                 try:
-                    self.drop_evaluation()
+                    self.finish_evaluation_after_error()
                     stop.saving = True
                     self.save_all(final=False)
                     print(f"td3walker: training stopped by an error; checkpoint and policy saved in {self.run_dir}")
@@ -590,7 +591,7 @@ class _Loop:
         if average_from and env_steps >= average_from:  # stochastic weight averaging, as `td3walker average`
             average_evaluated_policies(self.run_dir, average_from).save(self.run_dir / AVERAGE_NAME)
 
-    def drop_evaluation(self) -> None:
+    def finish_evaluation_after_error(self) -> None:
         """After an error: wait for the evaluation in flight (unless a signal says hurry) and
         keep it if it went well, so that the checkpoint's best score includes it."""
         if self.pending_eval is not None:
@@ -629,18 +630,22 @@ class _Loop:
                 "recent_returns": list(self.recent_returns),
                 "wall_seconds": time.perf_counter() - self.wall_start}
 
-    def loop_arrays(self) -> dict[str, np.ndarray]:
-        actor = self.actor or self.policy()
+    def array_sources(self) -> tuple[Policy, list[np.ndarray], list[tuple]]:
+        """What ``loop_arrays`` is made from, copied as lists of references: cheap enough for
+        every chunk, and the arrays are only built when a checkpoint is written."""
+        return self.actor or self.policy(), list(self.episode_actions), list(self.pending)
+
+    def loop_arrays(self, sources: tuple | None = None) -> dict[str, np.ndarray]:
+        actor, episode_actions, pending = sources or self.array_sources()
         arrays = {f"actor.{i}.{k}": layer[k] for i, layer in enumerate(actor.layers) for k in ("w", "b")}
-        arrays["episode_actions"] = np.array(self.episode_actions, np.float32).reshape(-1, self.spec.act_dim)
+        arrays["episode_actions"] = np.array(episode_actions, np.float32).reshape(-1, self.spec.act_dim)
         if self.keep_every > 1:  # the transitions queued for the buffer
-            for name, column in zip(replay_lib.Batch._fields, self.pending_columns()):
+            for name, column in zip(replay_lib.Batch._fields, self.pending_columns(pending)):
                 arrays[f"pending.{name}"] = column
         return arrays
 
-    def pending_columns(self) -> list[np.ndarray]:
+    def pending_columns(self, rows: list[tuple]) -> list[np.ndarray]:
         obs_dim, act_dim = self.spec.obs_dim, self.spec.act_dim
-        rows = list(self.pending)
         shapes = ((obs_dim,), (act_dim,), (), (obs_dim,), ())
         return [np.array([row[k] for row in rows], np.float32).reshape((len(rows),) + shape)
                 for k, shape in enumerate(shapes)]
@@ -649,8 +654,9 @@ class _Loop:
         if wait_for_evaluation:
             self.finish_evaluation()  # its result (best score) belongs to the state being saved
         self.check_finite()
-        loop_state, loop_arrays = self.chunk_start or (self.loop_state(), self.loop_arrays())
-        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, loop_state, loop_arrays)
+        loop_state, sources = self.chunk_start or (self.loop_state(), None)
+        checkpoint.save(self.run_dir / checkpoint.CHECKPOINT_NAME, self.state, self.replay, loop_state,
+                        self.loop_arrays(sources))
 
     def save_all(self, final: bool) -> None:
         try:
