@@ -8,7 +8,8 @@ The public API:
   some settings changed (a fine-tune).
 - ``evaluate(policy, env_id=None, episodes=10, seed=0) -> EvalResult``: deterministic,
   on the unmodified env and its true reward.
-- ``load_policy(path) -> Policy``: a policy file or a run directory.
+- ``load_policy(path) -> Policy``: a policy file, a run directory, or an env id
+  (``"BipedalWalker-v3"``) for the policy shipped in the package.
 - ``average(run_dir, from_step=0, to_step=None) -> Policy``: the weight average of the
   policies a run evaluated in that window of env steps.
 - ``Policy``: ``policy(obs)`` gives float32 actions, numpy only.

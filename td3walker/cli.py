@@ -95,7 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     average.add_argument("--from-step", type=_non_negative_int, default=0, metavar="N",
                          help="first env step to include (default: 0)")
     average.add_argument("--to-step", type=_non_negative_int, metavar="M", help="last env step to include (default: the last)")
-    average.add_argument("--out", metavar="FILE", help="policy file to write (default: RUN_DIR/average.safetensors)")
+    average.add_argument("--out", metavar="FILE", help="policy file to write (default: "
+                         "RUN_DIR/average-FROM-TO.safetensors, the first and last steps averaged)")
 
     sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
     return parser
@@ -165,8 +166,11 @@ def cmd_evaluate(args) -> int:
 def cmd_demo(args) -> int:
     import time
 
-    from td3walker.api import evaluate, load_policy, policy_path
+    from td3walker.api import SHIPPED_POLICIES, evaluate, load_policy, policy_path
 
+    if args.policy is None and args.env is not None and args.env not in SHIPPED_POLICIES:
+        raise TD3WalkerError(f"--env {args.env}: no shipped policy for it (shipped: {', '.join(SHIPPED_POLICIES)}); "
+                             f"give one with --policy")
     path = policy_path(args.policy or args.env or DEMO_ENV)
     policy = load_policy(path)
     env_id = args.env or policy.env_id or DEMO_ENV
@@ -180,9 +184,12 @@ def cmd_demo(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from td3walker.plots import plot_runs
+    from td3walker.plots import plot_runs, run_dirs_to_plot
 
-    out = plot_runs(args.runs, args.out, x_axis=args.x, window=args.window, title=args.title)
+    runs, skipped = run_dirs_to_plot(args.runs)
+    for path in skipped:
+        print(f"td3walker: skipping {path}: not a run directory (no episodes.csv)", file=sys.stderr)
+    out = plot_runs(runs, args.out, x_axis=args.x, window=args.window, title=args.title)
     print(f"plot: {out}")
     return 0
 
@@ -191,15 +198,18 @@ def cmd_average(args) -> int:
     from pathlib import Path
 
     from td3walker.api import average
-    from td3walker.policy import AVERAGE_NAME
 
     if args.to_step is not None and args.to_step < args.from_step:
         raise TD3WalkerError(f"--to-step {args.to_step} is before --from-step {args.from_step}")
-    out = Path(args.out) if args.out else Path(args.run_dir) / AVERAGE_NAME
-    if out.suffix != ".safetensors":
+    out = Path(args.out) if args.out else None
+    if out is not None and out.suffix != ".safetensors":
         raise TD3WalkerError(f"--out must be a .safetensors file, got '{out.name}'")
+    if out is not None and not out.parent.is_dir():
+        raise TD3WalkerError(f"--out {out}: no folder {out.parent}")
     policy = average(args.run_dir, args.from_step, args.to_step)
     steps = policy.metadata["averaged_steps"]
+    # by default never the run's own average.safetensors, which training keeps up to date
+    out = out or Path(args.run_dir) / f"average-{min(steps)}-{max(steps)}.safetensors"
     try:
         policy.save(out)
     except OSError as exc:

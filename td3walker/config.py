@@ -134,6 +134,8 @@ class TD3Config:
     @classmethod
     def from_toml(cls, path: str | Path, base: TD3Config | None = None) -> TD3Config:
         path = Path(path)
+        if path.is_dir():
+            raise ConfigError(f"config file {path} is a directory; give a .toml file")
         if not path.is_file():
             raise ConfigError(f"config file not found: {path}")
         try:
@@ -260,7 +262,8 @@ def validate(config: TD3Config) -> None:
     _check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)
     _check(tr.average_from >= 0, "training.average_from", ">= 0 (0: no average)", tr.average_from)
     _check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
-           "0 when training.eval_every is 0 (it averages the evaluated policies)", tr.average_from)
+           "0 when training.eval_every is 0 (it averages the evaluated policies; set "
+           "training.average_from = 0 too)", tr.average_from)
     for section in fields(config):  # no setting is meant to be infinite or NaN
         table = getattr(config, section.name)
         for key in fields(table):

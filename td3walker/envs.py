@@ -105,7 +105,7 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_
     """Build a gymnasium env; with the defaults it is the unmodified task (true reward)."""
     try:
         env = gym.make(env_id, render_mode=render_mode)
-    except gym.error.Error as exc:
+    except (gym.error.Error, ImportError) as exc:  # ImportError: 'module:Env' ids import their module
         raise EnvError(f"unknown or unusable env id '{env_id}': {exc}") from None
     if not isinstance(env.action_space, gym.spaces.Box) or not isinstance(env.observation_space, gym.spaces.Box) \
             or len(env.observation_space.shape) != 1:

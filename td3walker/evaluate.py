@@ -154,7 +154,7 @@ def evaluate_policy(policy, env_id: str | None = None, episodes: int = 10, seed:
     with ``video``, the first episode is also recorded to that MP4 or GIF file."""
     env_id = env_id or policy.env_id
     if not env_id:
-        raise PolicyFileError("the policy file names no env: pass env_id")
+        raise PolicyFileError("the policy file names no env: give one (--env ID on the command line, env_id in Python)")
     if episodes < 1:
         raise TD3WalkerError(f"episodes must be >= 1, got {episodes}")
     recorder = VideoRecorder(video) if video is not None else None

@@ -15,6 +15,7 @@ then written like at the end of a run, and ``RunResult.interrupted`` is set.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -44,6 +45,7 @@ from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAM
 
 CONFIG_NAME = "config.toml"
 BRANCH_NAME = "branch.json"  # in a branched run: where it came from and what changed
+LOCK_NAME = ".lock"  # held (flock) by the process training in the run directory
 BRANCH_FIXED = {  # settings a branch cannot change, and why
     "env.id": "the task it was trained on",
     "env.obs_history": "the checkpoint's array shapes",
@@ -152,16 +154,25 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
                              f"or continue it with --resume {run_dir}")
     if run_dir.exists() and not run_dir.is_dir():
         raise TD3WalkerError(f"--run-dir {run_dir} is a file, not a directory")
+    held_files = sorted(p.name for p in run_dir.iterdir()) if run_dir.is_dir() else []
+    if held_files:  # e.g. the logs of a run killed before its first checkpoint: not to be appended to
+        shown = ", ".join(held_files[:4]) + (", ..." if len(held_files) > 4 else "")
+        raise TD3WalkerError(f"--run-dir {run_dir} is not empty (it holds {shown}): a new run starts in a new "
+                             f"or empty directory")
     loop = _Loop(config, run_dir, progress, tensorboard)  # env, learner, buffer: before anything is written
     loop.reset_env(seed=config.training.seed)
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / CONFIG_NAME).write_text(config.to_toml())
-    except OSError as exc:
-        loop.env.close()
-        raise TD3WalkerError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
-    loop.logger = RunLogger(run_dir, tensorboard)
-    return loop.run()
+    with contextlib.ExitStack() as held:
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            held.enter_context(lock_run_dir(run_dir))
+            (run_dir / CONFIG_NAME).write_text(config.to_toml())
+        except (OSError, TD3WalkerError) as exc:
+            loop.env.close()
+            if isinstance(exc, TD3WalkerError):
+                raise
+            raise TD3WalkerError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
+        loop.logger = RunLogger(run_dir, tensorboard)
+        return loop.run()
 
 
 def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool = False,
@@ -179,10 +190,36 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
         if total_steps <= done:
             raise TD3WalkerError(f"--steps {total_steps} is not above the {done} env steps {run_dir} has trained")
         config = config.override("training.total_steps", total_steps)
-        (run_dir / CONFIG_NAME).write_text(config.to_toml())
-    loop = _Loop(config, run_dir, progress, tensorboard)
-    loop.restore(run_dir / checkpoint.CHECKPOINT_NAME)
-    return loop.run()
+    with lock_run_dir(run_dir):  # before the logs are cut back: not while another process trains here
+        loop = _Loop(config, run_dir, progress, tensorboard)
+        loop.restore(run_dir / checkpoint.CHECKPOINT_NAME)
+        if total_steps is not None:  # the raised budget, once the checkpoint has loaded
+            (run_dir / CONFIG_NAME).write_text(config.to_toml())
+        return loop.run()
+
+
+def lock_run_dir(run_dir: Path):
+    """Take the run directory's lock, held until the returned file is closed (or the process
+    ends): a second process that would train in it fails here instead of both writing the
+    same logs and checkpoint. No lock where the OS has no ``fcntl``."""
+    try:
+        import fcntl
+    except ImportError:
+        return contextlib.nullcontext()
+    lock = open(run_dir / LOCK_NAME, "a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.seek(0)
+        pid = lock.read().strip()
+        lock.close()
+        raise TD3WalkerError(f"{run_dir} is being trained by another process{f' (pid {pid})' if pid else ''}: "
+                             f"wait for it to finish or stop it first") from None
+    lock.seek(0)
+    lock.truncate()
+    lock.write(f"{os.getpid()}\n")
+    lock.flush()
+    return lock
 
 
 def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, object]] | None = None,
@@ -216,7 +253,7 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
     staging = run_dir.with_name(f".{run_dir.name}.branching")
     try:
         shutil.rmtree(staging, ignore_errors=True)
-        shutil.copytree(source, staging, ignore=shutil.ignore_patterns("tb", "*.tmp"))
+        shutil.copytree(source, staging, ignore=shutil.ignore_patterns("tb", "*.tmp", LOCK_NAME))
         at = checkpoint.read_loop_state(staging / checkpoint.CHECKPOINT_NAME)  # the checkpoint copied
         (staging / CONFIG_NAME).write_text(config.to_toml())
         record = {"source": str(source.resolve()), "env_steps": at["env_steps"], "episodes": at["episodes"],

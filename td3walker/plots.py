@@ -18,17 +18,41 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     return (cumsum[1:] - cumsum[np.arange(1, len(values) + 1) - counts]) / counts
 
 
+EPISODE_COLUMNS = ("episode", "env_steps", "return")  # what a curve needs from each CSV
+EVALUATION_COLUMNS = ("episodes", "env_steps", "mean")
+
+
+def is_run_dir(path: Path) -> bool:
+    return (path / "episodes.csv").is_file()
+
+
 def load_run_curves(run_dir: Path) -> tuple[list[dict], list[dict]]:
-    episodes_csv = run_dir / "episodes.csv"
-    if not episodes_csv.is_file():
+    if not is_run_dir(run_dir):
         raise TD3WalkerError(f"{run_dir} is not a run directory (no episodes.csv)")
     evals_csv = run_dir / "evaluations.csv"
     try:
-        episodes = read_csv(episodes_csv)
+        episodes = read_csv(run_dir / "episodes.csv")
         evals = read_csv(evals_csv) if evals_csv.is_file() else []
     except (ValueError, KeyError, TypeError) as exc:  # TypeError: a row cut short
         raise TD3WalkerError(f"{run_dir}: unreadable CSV ({exc})") from None
+    for name, rows, columns in (("episodes.csv", episodes, EPISODE_COLUMNS),
+                                ("evaluations.csv", evals, EVALUATION_COLUMNS)):
+        missing = [column for column in columns if rows and column not in rows[0]]
+        if missing:
+            raise TD3WalkerError(f"{run_dir / name}: unreadable CSV (no column {', '.join(map(repr, missing))})")
     return episodes, evals
+
+
+def run_dirs_to_plot(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
+    """(run directories, skipped paths): with several paths (a shell glob such as ``runs/*``),
+    those that are not run directories are skipped; one path alone must be a run directory."""
+    paths = [Path(p) for p in paths]
+    if len(paths) == 1:
+        return paths, []
+    runs = [p for p in paths if is_run_dir(p)]
+    if not runs:
+        raise TD3WalkerError(f"no run directory (one with an episodes.csv) among {', '.join(map(str, paths))}")
+    return runs, [p for p in paths if not is_run_dir(p)]
 
 
 def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | None = None,

@@ -108,6 +108,9 @@ def load_policy_file(path: str | Path) -> Policy:
     try:
         with safe_open(str(path), framework="numpy") as f:
             raw_meta = (f.metadata() or {}).get(METADATA_KEY)
+            if raw_meta is not None and _is_checkpoint(raw_meta):  # before reading its replay buffer
+                raise PolicyFileError(f"{path} is a training checkpoint, not a policy: give its run directory "
+                                      f"or the {POLICY_NAME} in it")
             tensors = {name: f.get_tensor(name) for name in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise PolicyFileError(f"{path}: not a readable safetensors policy file ({exc})") from None
@@ -128,6 +131,14 @@ def load_policy_file(path: str | Path) -> Policy:
         detail = f"no {exc}" if isinstance(exc, KeyError) else str(exc)
         raise PolicyFileError(f"{path}: corrupt policy metadata or tensors ({detail})") from None
     return policy
+
+
+def _is_checkpoint(raw_meta: str) -> bool:
+    try:
+        meta = json.loads(raw_meta)
+    except ValueError:
+        return False
+    return isinstance(meta, dict) and str(meta.get("format", "")).startswith("td3walker-checkpoint")
 
 
 def _check_shapes(path: Path, policy: Policy, meta: dict[str, Any]) -> None:

@@ -84,7 +84,12 @@ def test_presets_lists_each(capsys):
     (["train", "--set", "algorithm.replay_size=10000000000000", "--run-dir", "TMP/big"],
      "'algorithm.replay_size' 10,000,000,000,000 needs"),
     (["train", "--run-dir", "FILE"], "is a file, not a directory"),
-    (["average", "RUN", "--out", "FILE/a.safetensors"], "cannot write it"),
+    (["average", "RUN", "--out", "FILE/a.safetensors"], "no folder"),
+    (["train", "--config", "TMP"], "is a directory; give a .toml file"),
+    (["train", "--run-dir", "TMP", "--steps", "10"], "is not empty (it holds corrupt.safetensors, file)"),
+    (["evaluate", "POLICY", "--env", "nomodule:Foo-v0"], "unknown or unusable env id 'nomodule:Foo-v0'"),
+    (["evaluate", "CHECKPOINT"], "is a training checkpoint, not a policy"),
+    (["demo", "--env", "CartPole-v1"], "--env CartPole-v1: no shipped policy for it"),
     (["evaluate", "/no/such/policy.safetensors"], "policy not found"),
     (["evaluate", "POLICY", "--env", "Pendulum-v1"], "'Pendulum-v1' has 3 and 1"),
     (["evaluate", "POLICY", "--env", "NoSuchEnv-v0"], "unknown or unusable env id"),
@@ -97,6 +102,7 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, walker_run, tmp_path, c
     corrupt.write_bytes(b"garbage")
     (tmp_path / "file").write_text("not a folder")
     names = {"POLICY": walker_run / "policy.safetensors", "CORRUPT": corrupt, "RUN": walker_run,
+             "CHECKPOINT": walker_run / "checkpoint.safetensors",
              "FILE": tmp_path / "file"}
     argv = [a.replace("TMP", str(tmp_path)) for a in argv]
     argv = [str(names[a]) if a in names else a.replace("FILE/", f"{tmp_path / 'file'}/") for a in argv]

@@ -185,14 +185,16 @@ def test_average_command_writes_a_policy_that_loads(tmp_path, capsys):
     write_run_policies(tmp_path, np.random.default_rng(7), (1000, 2000, 3000))
     assert main(["average", str(tmp_path), "--from-step", "2000"]) == 0
     assert "averaged 2 policies" in capsys.readouterr().out
-    written = load_policy(tmp_path / "average.safetensors")
+    written = load_policy(tmp_path / "average-2000-3000.safetensors")
     assert written.metadata["averaged_steps"] == [2000, 3000] and written.env_id == "BipedalWalker-v3"
+    assert not (tmp_path / "average.safetensors").exists()  # the name training keeps for its own average
     out = tmp_path / "elsewhere.safetensors"
     assert main(["average", str(tmp_path), "--to-step", "1000", "--out", str(out)]) == 0
     assert load_policy(out).metadata["averaged_steps"] == [1000]
     for argv, message in ((["--from-step", "5", "--to-step", "2"], "--to-step 2 is before --from-step 5"),
                           (["--out", str(tmp_path / "a.txt")], "--out must be a .safetensors file"),
-                          (["--from-step", "4000"], "no evaluated policy from step 4000")):
+                          (["--from-step", "4000"], "no evaluated policy from step 4000"),
+                          (["--out", str(tmp_path / "missing" / "a.safetensors")], "no folder")):
         assert main(["average", str(tmp_path), *argv]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1

@@ -109,6 +109,10 @@ def test_resume_bad_input(tmp_path, capsys):
     ckpt.write_bytes(good[: len(good) // 3])
     assert main(["train", "--resume", str(tmp_path / "run")]) == 2
     assert "corrupt or truncated checkpoint" in capsys.readouterr().err
+    settings = (tmp_path / "run" / "config.toml").read_text()
+    assert main(["train", "--resume", str(tmp_path / "run"), "--steps", "900"]) == 2
+    assert "corrupt or truncated checkpoint" in capsys.readouterr().err
+    assert (tmp_path / "run" / "config.toml").read_text() == settings  # the budget is raised only once it loads
     assert main(["train", "--resume", str(tmp_path / "run"), "--seed", "3"]) == 2
     assert "drop --seed" in capsys.readouterr().err
     ckpt.write_bytes(good)
@@ -116,6 +120,31 @@ def test_resume_bad_input(tmp_path, capsys):
     assert main(["train", "--resume", str(tmp_path / "run")]) == 2  # finished: nothing to add to it
     assert "has already trained its 600 env steps: raise its budget with --steps" in capsys.readouterr().err
     assert (tmp_path / "run" / "evaluations.csv").read_text() == evaluations
+
+
+def test_a_run_directory_being_trained_cannot_be_resumed_by_a_second_process(tmp_path, capsys):
+    from td3walker.loop import LOCK_NAME, lock_run_dir
+
+    short = config().override("training.total_steps", 600).override("training.eval_every", 0)
+    td3walker.train(short, tmp_path / "run", tensorboard=False)  # and lets go of the lock when it ends
+    episodes = (tmp_path / "run" / "episodes.csv").read_text()
+    with lock_run_dir(tmp_path / "run"):  # another open file, as another process would hold it
+        assert main(["train", "--resume", str(tmp_path / "run"), "--steps", "900"]) == 2
+        assert f"{tmp_path / 'run'} is being trained by another process (pid " in capsys.readouterr().err
+    assert (tmp_path / "run" / "episodes.csv").read_text() == episodes
+    assert td3walker.resume(tmp_path / "run", total_steps=900, tensorboard=False).env_steps == 900
+    assert (tmp_path / "run" / LOCK_NAME).is_file()
+
+
+def test_a_new_run_refuses_a_directory_that_is_not_empty(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "episodes.csv").write_text("episode,env_steps\n1,200\n")  # a run killed before its checkpoint
+    assert main(["train", "--run-dir", str(tmp_path / "run"), "--steps", "100"]) == 2
+    assert "is not empty (it holds episodes.csv)" in capsys.readouterr().err
+    assert (tmp_path / "run" / "episodes.csv").read_text() == "episode,env_steps\n1,200\n"
+    (tmp_path / "empty").mkdir()
+    short = config().override("training.total_steps", 100).override("training.eval_every", 0)
+    assert td3walker.train(short, tmp_path / "empty", tensorboard=False).env_steps == 100
 
 
 def test_a_second_ctrl_c_while_the_run_is_written_does_not_cut_it_short(tmp_path, monkeypatch, capsys):

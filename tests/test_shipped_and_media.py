@@ -151,4 +151,25 @@ def test_plot_bad_input(tmp_path, capsys):
         f.write("31,3100,-100")  # a row cut short
     assert main(["plot", str(tmp_path / "a"), "--out", str(tmp_path / "x.png")]) == 2
     assert "unreadable CSV" in capsys.readouterr().err
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "episodes.csv").write_text("a,b\n1,2\n")  # not td3walker's columns
+    assert main(["plot", str(tmp_path / "other"), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "episodes.csv: unreadable CSV (no column 'episode', 'env_steps', 'return')" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.png").exists()
+
+
+def test_plot_of_a_glob_skips_what_is_not_a_run(tmp_path, capsys):
+    write_run(tmp_path / "a")
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "README.txt").write_text("not a run")
+    out = tmp_path / "x.png"
+    assert main(["plot", str(tmp_path / "README.txt"), str(tmp_path / "a"), str(tmp_path / "notes"),
+                 "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert f"skipping {tmp_path / 'notes'}: not a run directory" in captured.err
+    assert f"skipping {tmp_path / 'README.txt'}: not a run directory" in captured.err
+    assert out.stat().st_size > 5_000 and f"plot: {out}" in captured.out
+    assert main(["plot", str(tmp_path / "notes"), str(tmp_path / "README.txt"), "--out", str(out)]) == 2
+    assert "no run directory (one with an episodes.csv) among" in capsys.readouterr().err
