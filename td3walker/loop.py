@@ -206,7 +206,10 @@ def lock_run_dir(run_dir: Path):
         import fcntl
     except ImportError:
         return contextlib.nullcontext()
-    lock = open(run_dir / LOCK_NAME, "a+")
+    try:
+        lock = open(run_dir / LOCK_NAME, "a+")
+    except OSError as exc:
+        raise TD3WalkerError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
     try:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
