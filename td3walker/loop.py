@@ -166,11 +166,12 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
             run_dir.mkdir(parents=True, exist_ok=True)
             held.enter_context(lock_run_dir(run_dir))
             (run_dir / CONFIG_NAME).write_text(config.to_toml())
-        except (OSError, TD3WalkerError) as exc:
+        except OSError as exc:
             loop.env.close()
-            if isinstance(exc, TD3WalkerError):
-                raise
             raise TD3WalkerError(f"cannot write the run directory {run_dir}: {exc.strerror or exc}") from None
+        except TD3WalkerError:  # the lock is another process's
+            loop.env.close()
+            raise
         loop.logger = RunLogger(run_dir, tensorboard)
         return loop.run()
 

@@ -52,7 +52,7 @@ def run_dirs_to_plot(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
     runs = [p for p in paths if is_run_dir(p)]
     if not runs:
         raise TD3WalkerError(f"no run directory (one with an episodes.csv) among {', '.join(map(str, paths))}")
-    return runs, [p for p in paths if not is_run_dir(p)]
+    return runs, [p for p in paths if p not in runs]
 
 
 def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | None = None,

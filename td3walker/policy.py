@@ -107,21 +107,12 @@ def load_policy_file(path: str | Path) -> Policy:
         raise PolicyFileError(f"policy file not found: {path}")
     try:
         with safe_open(str(path), framework="numpy") as f:
-            raw_meta = (f.metadata() or {}).get(METADATA_KEY)
-            if raw_meta is not None and _is_checkpoint(raw_meta):  # before reading its replay buffer
-                raise PolicyFileError(f"{path} is a training checkpoint, not a policy: give its run directory "
-                                      f"or the {POLICY_NAME} in it")
+            # checked before any tensor is read (a checkpoint holds a large replay buffer)
+            meta = _policy_metadata(path, (f.metadata() or {}).get(METADATA_KEY))
             tensors = {name: f.get_tensor(name) for name in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise PolicyFileError(f"{path}: not a readable safetensors policy file ({exc})") from None
-    if raw_meta is None:
-        raise PolicyFileError(f"{path}: safetensors file without td3walker metadata")
     try:
-        meta = json.loads(raw_meta)
-        if not isinstance(meta, dict):
-            raise ValueError(f"metadata is {type(meta).__name__}, expected a JSON object")
-        if meta.get("format") != FORMAT:
-            raise ValueError(f"format is {meta.get('format')!r}, expected {FORMAT!r}")
         n_layers = len(meta["hidden_sizes"]) + 1
         layers = [{"w": tensors[f"actor.{i}.w"], "b": tensors[f"actor.{i}.b"]} for i in range(n_layers)]
         policy = Policy(layers, np.asarray(meta["action_low"]), np.asarray(meta["action_high"]),
@@ -133,12 +124,23 @@ def load_policy_file(path: str | Path) -> Policy:
     return policy
 
 
-def _is_checkpoint(raw_meta: str) -> bool:
+def _policy_metadata(path: Path, raw_meta: str | None) -> dict[str, Any]:
+    """The file's td3walker metadata as a dict, or a PolicyFileError saying why it is not a policy's."""
+    if raw_meta is None:
+        raise PolicyFileError(f"{path}: safetensors file without td3walker metadata")
+    corrupt = f"{path}: corrupt policy metadata or tensors"
     try:
         meta = json.loads(raw_meta)
-    except ValueError:
-        return False
-    return isinstance(meta, dict) and str(meta.get("format", "")).startswith("td3walker-checkpoint")
+    except ValueError as exc:
+        raise PolicyFileError(f"{corrupt} ({exc})") from None
+    if not isinstance(meta, dict):
+        raise PolicyFileError(f"{corrupt} (metadata is {type(meta).__name__}, expected a JSON object)")
+    if str(meta.get("format", "")).startswith("td3walker-checkpoint"):  # checkpoint.FORMAT (that module needs JAX)
+        raise PolicyFileError(f"{path} is a training checkpoint, not a policy: give its run directory "
+                              f"or the {POLICY_NAME} in it")
+    if meta.get("format") != FORMAT:
+        raise PolicyFileError(f"{corrupt} (format is {meta.get('format')!r}, expected {FORMAT!r})")
+    return meta
 
 
 def _check_shapes(path: Path, policy: Policy, meta: dict[str, Any]) -> None:
