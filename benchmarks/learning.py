@@ -19,6 +19,7 @@ every 10k steps):
   (reference TD3) or a fall reward of -10: candidate fixes for the reward cliff.
 - walker-quick: `walker` with learning from 2k env steps (not 10k) and the exploration noise
   decayed by 60k steps (not 150k): a candidate for solving in fewer steps.
+- walker-starts-2k: `walker` with learning from 2k env steps, the noise decay as in `walker`.
 - walker-utd2: `walker` with two updates per env step (not one): another candidate for
   solving in fewer steps, at the cost of update time.
 - walker-gamma-0.98 / walker-gamma-0.97: `walker` with a discount of 0.98 (RL Zoo's value for
@@ -63,6 +64,8 @@ VARIANTS = {
     "walker-ln": ("walker", ["algorithm.critic_layer_norm=true"]),
     "walker-ln-utd2": ("walker", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=2"]),
     "walker-ln-utd4": ("walker", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=4"]),
+    # learning from 2k env steps instead of 10k, alone (walker-quick also shortened the noise decay)
+    "walker-starts-2k": ("walker", ["algorithm.learning_starts=2000"]),
 }
 
 
