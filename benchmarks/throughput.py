@@ -3,9 +3,10 @@
     pip install -e '.[bench]'
     python benchmarks/throughput.py                     # widths 120, 190, 256
     python benchmarks/throughput.py --widths 120 --steps 3000 --peers sbx
+    python benchmarks/throughput.py --widths 256 --batch-sizes 256 128 --peers   # batch sizes, td3walker only
 
 Every learner trains on BipedalWalker-v3 with the same settings: two hidden layers of the
-given width, batch 256, one gradient update per env step, policy delay 2, replay size 1M,
+given width, batch 256 (or each of `--batch-sizes`), one gradient update per env step, policy delay 2, replay size 1M,
 learning rate 1e-3, gamma 0.99, tau 0.005, target noise 0.2 clipped at 0.5, Gaussian
 exploration 0.1. Throughput is env steps/s once learning runs: td3walker's own figure
 (``RunResult.learning_steps_per_second``: from its first update, JIT compile done before,
@@ -15,13 +16,14 @@ absolute numbers drift, so compare only figures measured together.
 
 It also prints the time of one env step alone, one td3walker update alone, and the compute
 floor: the FLOPs of one update (XLA's cost analysis) over this machine's measured matmul
-rate, for a large matmul and for a chain of (256, width) x (width, width) matmuls.
+rate, for a large matmul and for a chain of (batch, width) x (width, width) matmuls.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import platform
 import resource
 import sys
@@ -32,18 +34,18 @@ from pathlib import Path
 import numpy as np
 
 ENV_ID = "BipedalWalker-v3"
-COMMON = dict(batch_size=256, gamma=0.99, tau=0.005, lr=1e-3, buffer_size=1_000_000, policy_delay=2,
+COMMON = dict(gamma=0.99, tau=0.005, lr=1e-3, buffer_size=1_000_000, policy_delay=2,
               target_noise=0.2, target_noise_clip=0.5, exploration_sigma=0.1)
 
 
-def td3walker_speed(width: int, learning_starts: int, steps: int) -> float:
+def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: int) -> float:
     import td3walker
     from td3walker import TD3Config
 
     c = COMMON
     config = TD3Config.from_dict({
         "env": {"id": ENV_ID},
-        "algorithm": {"hidden_width": width, "batch_size": c["batch_size"], "gamma": c["gamma"], "tau": c["tau"],
+        "algorithm": {"hidden_width": width, "batch_size": batch_size, "gamma": c["gamma"], "tau": c["tau"],
                       "actor_lr": c["lr"], "critic_lr": c["lr"], "replay_size": c["buffer_size"],
                       "policy_delay": c["policy_delay"], "target_noise": c["target_noise"],
                       "target_noise_clip": c["target_noise_clip"], "learning_starts": learning_starts,
@@ -56,7 +58,7 @@ def td3walker_speed(width: int, learning_starts: int, steps: int) -> float:
     return result.learning_steps_per_second
 
 
-def peer_speed(library: str, width: int, learning_starts: int, warmup: int, steps: int) -> float:
+def peer_speed(library: str, width: int, batch_size: int, learning_starts: int, warmup: int, steps: int) -> float:
     import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
@@ -83,7 +85,7 @@ def peer_speed(library: str, width: int, learning_starts: int, warmup: int, step
     c = COMMON
     env = gym.make(ENV_ID)
     model = TD3("MlpPolicy", env, learning_rate=c["lr"], buffer_size=c["buffer_size"], learning_starts=learning_starts,
-                batch_size=c["batch_size"], tau=c["tau"], gamma=c["gamma"], train_freq=1, gradient_steps=1,
+                batch_size=batch_size, tau=c["tau"], gamma=c["gamma"], train_freq=1, gradient_steps=1,
                 policy_delay=c["policy_delay"], target_policy_noise=c["target_noise"],
                 target_noise_clip=c["target_noise_clip"],
                 action_noise=NormalActionNoise(np.zeros(4), c["exploration_sigma"] * np.ones(4)),
@@ -110,14 +112,14 @@ def env_step_seconds(n: int = 5000) -> float:
     return (time.perf_counter() - start) / n
 
 
-def update_seconds_and_flops(width: int, n_chunks: int = 20, chunk: int = 64) -> tuple[float, float]:
+def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 20, chunk: int = 64) -> tuple[float, float]:
     """Seconds per td3walker update (chunks of `chunk` updates) and XLA's FLOP count of one update."""
     import jax
 
     from td3walker import replay as replay_lib
     from td3walker import td3
 
-    spec = td3.TD3Spec(24, 4, (-1.0,) * 4, (1.0,) * 4, width=width, batch_size=COMMON["batch_size"])
+    spec = td3.TD3Spec(24, 4, (-1.0,) * 4, (1.0,) * 4, width=width, batch_size=batch_size)
     state = td3.init(spec, jax.random.PRNGKey(0))
     replay = replay_lib.empty(COMMON["buffer_size"], 24, 4)
     rng = np.random.default_rng(0)
@@ -165,23 +167,26 @@ def matmul_rate(n: int, k: int, repeats: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--widths", type=int, nargs="+", default=[120, 190, 256])
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[256], help="mini-batch sizes (default 256)")
     parser.add_argument("--steps", type=int, default=4000, help="measured env steps per learner (default 4000)")
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=500, help="peers: steps after learning starts left out")
     parser.add_argument("--peers", nargs="*", default=["sb3", "sbx"], choices=["sb3", "sbx"])
     args = parser.parse_args()
+    if min(args.batch_sizes) < 1 or min(args.widths) < 1:
+        parser.error("--widths and --batch-sizes must be positive integers")
 
     rows = []
     env_s = env_step_seconds()
     big = matmul_rate(2048, 2048, 3)
-    for width in args.widths:
-        row = {"width": width}
-        row["td3walker"] = td3walker_speed(width, args.learning_starts, args.steps)
+    for width, batch in itertools.product(args.widths, args.batch_sizes):
+        row = {"width": width, "batch": batch}
+        row["td3walker"] = td3walker_speed(width, batch, args.learning_starts, args.steps)
         for peer in args.peers:
-            row[peer] = peer_speed(peer, width, args.learning_starts, args.warmup, args.steps)
-        row["update_ms"], flops = update_seconds_and_flops(width)
+            row[peer] = peer_speed(peer, width, batch, args.learning_starts, args.warmup, args.steps)
+        row["update_ms"], flops = update_seconds_and_flops(width, batch)
         row["update_ms"] *= 1e3
-        small = matmul_rate(256, width, 200)
+        small = matmul_rate(batch, width, 200)
         row["mflop"] = flops / 1e6
         row["floor_big_ms"] = flops / big * 1e3
         row["floor_small_ms"] = flops / small * 1e3
@@ -194,12 +199,12 @@ def main() -> None:
     print(f"command: python benchmarks/throughput.py {' '.join(sys.argv[1:])}".rstrip())
     print(f"env step alone: {env_s * 1e6:.0f} us ({1 / env_s:.0f} steps/s); "
           f"large matmul: {big / 1e9:.0f} GFLOP/s; peak RSS of this process {peak_rss_mib:.0f} MiB\n")
-    head = ["width", "td3walker steps/s"] + [f"{p} steps/s" for p in args.peers] + \
+    head = ["width", "batch", "td3walker steps/s"] + [f"{p} steps/s" for p in args.peers] + \
            [f"td3walker/{p}" for p in args.peers] + ["update alone ms", "MFLOP/update", "floor ms (large / small matmul)"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in rows:
-        cells = [str(r["width"]), f"{r['td3walker']:.0f}"] + [f"{r[p]:.0f}" for p in args.peers] + \
+        cells = [str(r["width"]), str(r["batch"]), f"{r['td3walker']:.0f}"] + [f"{r[p]:.0f}" for p in args.peers] + \
                 [f"{r['td3walker'] / r[p]:.2f}x" for p in args.peers] + \
                 [f"{r['update_ms']:.2f}", f"{r['mflop']:.0f}", f"{r['floor_big_ms']:.2f} / {r['floor_small_ms']:.2f}"]
         print("| " + " | ".join(cells) + " |")
