@@ -25,6 +25,9 @@ every 10k steps):
 - walker-gamma-0.98 / walker-gamma-0.97: `walker` with a discount of 0.98 (RL Zoo's value for
   TD3 on BipedalWalker) or 0.97, not 0.99: a shorter horizon, candidates for solving in fewer
   steps and for a higher return.
+- walker-ln / walker-ln-utd2 / walker-ln-utd4: layer-normed critics, with 1, 2 or 4 updates per env step.
+- walker-nstep3 / walker-nstep5: `walker` with 3- or 5-step targets (`algorithm.n_step`).
+- walker-tau-0.02 / walker-tau-0.05: `walker` with a target rate of 0.02 or 0.05 (not 0.005).
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -66,6 +69,12 @@ VARIANTS = {
     "walker-ln-utd4": ("walker", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=4"]),
     # learning from 2k env steps instead of 10k, alone (walker-quick also shortened the noise decay)
     "walker-starts-2k": ("walker", ["algorithm.learning_starts=2000"]),
+    # n-step targets: rewards reach the critic's target n steps sooner, at one update per step
+    "walker-nstep3": ("walker", ["algorithm.n_step=3"]),
+    "walker-nstep5": ("walker", ["algorithm.n_step=5"]),
+    # faster-moving targets (TD3-FORK's tau): values propagate in fewer updates
+    "walker-tau-0.02": ("walker", ["algorithm.tau=0.02"]),
+    "walker-tau-0.05": ("walker", ["algorithm.tau=0.05"]),
 }
 
 

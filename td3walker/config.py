@@ -67,6 +67,9 @@ class AlgorithmConfig:
     # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
+    # Not in the paper: n-step targets, the discounted sum of up to N rewards of the episode
+    # and gamma^N on the bootstrap (1: eq. (2) as it is). As in D4PG, DrQ-v2 and TD-MPC.
+    n_step: int = 1
 
 
 @dataclass(frozen=True)
@@ -247,6 +250,9 @@ def validate(config: TD3Config) -> None:
     _check(alg.fork_model_width >= 0, "algorithm.fork_model_width", ">= 0 (0: no FORK)", alg.fork_model_width)
     _check(alg.fork_fade_return > 0 and math.isfinite(alg.fork_fade_return), "algorithm.fork_fade_return",
            "a positive number", alg.fork_fade_return)
+    _check(alg.n_step >= 1, "algorithm.n_step", ">= 1 (1: one-step targets, as in the paper)", alg.n_step)
+    _check(alg.n_step == 1 or alg.fork_model_width == 0, "algorithm.n_step",
+           "1 with FORK (algorithm.fork_model_width > 0), whose model learns one-step transitions", alg.n_step)
     _check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     _check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)

@@ -91,7 +91,7 @@ def spec_from_config(config: TD3Config, obs_dim: int, act_dim: int, low: np.ndar
                        depth=a.hidden_depth, gamma=a.gamma, tau=a.tau, actor_lr=a.actor_lr, critic_lr=a.critic_lr,
                        batch_size=a.batch_size, target_noise=a.target_noise, target_noise_clip=a.target_noise_clip,
                        policy_delay=a.policy_delay, fork_width=a.fork_model_width,
-                       critic_layer_norm=a.critic_layer_norm)
+                       critic_layer_norm=a.critic_layer_norm, n_step=a.n_step)
 
 
 def fork_weight(recent_returns, fade_return: float) -> float:

@@ -41,6 +41,7 @@ class TD3Spec:
     policy_delay: int = 2
     fork_width: int = 0  # > 0: FORK's dynamics model, two hidden layers of this width (see fork_actor_loss)
     critic_layer_norm: bool = False  # a layer norm before each ReLU of the critics (not in the paper)
+    n_step: int = 1  # > 1: n-step targets (replay_lib.gather_n_step; not in the paper)
 
     @property
     def scale(self) -> np.ndarray:
@@ -119,10 +120,12 @@ def target_actions(spec: TD3Spec, actor_target: Params, next_obs: jax.Array, eps
     return jnp.clip(mu + noise, jnp.asarray(spec.action_low), jnp.asarray(spec.action_high))
 
 
-def td_targets(spec: TD3Spec, critic_target: Params, reward, terminal, next_obs, next_action) -> jax.Array:
-    """Eq. (2): y = r + gamma * (1 - terminal) * min_i Q_targ_i(s', a')."""
+def td_targets(spec: TD3Spec, critic_target: Params, reward, terminal, next_obs, next_action,
+               discount=None) -> jax.Array:
+    """Eq. (2): y = r + gamma * (1 - terminal) * min_i Q_targ_i(s', a'). With n-step targets,
+    ``discount`` is gamma ** m per row (m: the rewards summed into r) in place of gamma."""
     q_next = networks.twin_critic_apply(critic_target, next_obs, next_action, spec.critic_layer_norm).min(axis=0)
-    return reward + spec.gamma * (1.0 - terminal) * q_next
+    return reward + (spec.gamma if discount is None else discount) * (1.0 - terminal) * q_next
 
 
 def critic_loss(critic: Params, obs, action, y, normalise: bool = False) -> tuple[jax.Array, jax.Array]:
@@ -179,12 +182,13 @@ def polyak(online: Params, target: Params, tau: float) -> Params:
 
 # -- one update and a chunk of them -----------------------------------------------------
 
-def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array):
+def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array, discount=None):
     """Eqs. (1)-(3): one gradient step of both critics towards the clipped double-Q target;
-    ``eps`` is the smoothing noise of eq. (1), drawn by ``smoothing_noise``."""
+    ``eps`` is the smoothing noise of eq. (1), drawn by ``smoothing_noise``; ``discount``: see
+    ``td_targets`` (None: gamma)."""
     _, critic_tx = optimisers(spec)
     next_action = target_actions(spec, state.actor_target, batch.next_obs, eps)
-    y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
+    y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action, discount)
     (loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
         state.critic, batch.obs, batch.action, jax.lax.stop_gradient(y), spec.critic_layer_norm)
     updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
@@ -213,11 +217,12 @@ def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_li
     ), loss
 
 
-def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array, fork_weight=0.0):
-    """One critic update (``eps``: its smoothing noise); every ``policy_delay``-th one is
-    followed by the actor and target updates. Returns (state, (critic_loss, actor_loss,
-    q1_mean, did_actor))."""
-    state, c_loss, q_mean = critic_update(spec, state, batch, eps)
+def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax.Array, fork_weight=0.0,
+           discount=None):
+    """One critic update (``eps``: its smoothing noise; ``discount``: see ``td_targets``); every
+    ``policy_delay``-th one is followed by the actor and target updates. Returns (state,
+    (critic_loss, actor_loss, q1_mean, did_actor))."""
+    state, c_loss, q_mean = critic_update(spec, state, batch, eps, discount)
     do_actor = state.updates % spec.policy_delay == 0
     state, a_loss = jax.lax.cond(do_actor, lambda s: actor_and_target_update(spec, s, batch, fork_weight),
                                  lambda s: (s, jnp.float32(0.0)), state)
@@ -226,6 +231,13 @@ def update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, eps: jax
 
 def _model_loss(state: LearnerState) -> jax.Array:
     return jnp.float32(0.0) if state.fork is None else state.fork.model_loss
+
+
+def gather_batch(spec: TD3Spec, replay: replay_lib.Replay, index: jax.Array):
+    """The batch at ``index`` and the discount of its targets (None: gamma, one-step)."""
+    if spec.n_step == 1:
+        return replay_lib.gather(replay, index), None
+    return replay_lib.gather_n_step(replay, index, spec.n_step, spec.gamma)
 
 
 UNROLL_MAX_DELAY = 4  # larger delays take the per-update loop (an unrolled group would be long to compile)
@@ -251,16 +263,16 @@ def run_updates(spec: TD3Spec, state: LearnerState, replay: replay_lib.Replay, c
 
     def one(i, carry):
         state, sums = carry
-        state, (c_loss, a_loss, q, did_actor) = update(spec, state, replay_lib.gather(replay, indices[i]), eps[i],
-                                                       fork_weight)
+        batch, discount = gather_batch(spec, replay, indices[i])
+        state, (c_loss, a_loss, q, did_actor) = update(spec, state, batch, eps[i], fork_weight, discount)
         return state, (sums[0] + c_loss, sums[1] + a_loss, sums[2] + q, sums[3] + did_actor,
                        sums[4] + _model_loss(state))
 
     def group(first, carry):
         state, (c_sum, a_sum, q_sum, n_actor, m_sum) = carry
         for j in range(delay):
-            batch = replay_lib.gather(replay, indices[first + j])
-            state, c_loss, q = critic_update(spec, state, batch, eps[first + j])
+            batch, discount = gather_batch(spec, replay, indices[first + j])
+            state, c_loss, q = critic_update(spec, state, batch, eps[first + j], discount)
             c_sum, q_sum, m_sum = c_sum + c_loss, q_sum + q, m_sum + _model_loss(state)
         state, a_loss = actor_and_target_update(spec, state, batch, fork_weight)  # on the last critic update's batch
         return state, (c_sum, a_sum + a_loss, q_sum, n_actor + 1.0, m_sum)
