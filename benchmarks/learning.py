@@ -172,7 +172,9 @@ def report(out_png: Path, plotted: list[str]) -> None:
         if not group:
             continue
         solved = [r for r in group if r["steps_to_300"] is not None]
-        med = lambda key: statistics.median(r[key] for r in solved) if solved else None  # noqa: E731
+        def med(key):  # over the solved runs that have the value (a run solved at its last evaluation has no "after")
+            values = [r[key] for r in solved if r[key] is not None]
+            return statistics.median(values) if values else None
         steps = [r["steps_to_300"] for r in solved]
         span = f"{min(steps)}-{max(steps)}" if steps else "-"
         print(f"| {variant} | {len(group)} | {len(solved)} | {fmt(med('steps_to_300'))} | {span} | "
