@@ -68,7 +68,8 @@ class AlgorithmConfig:
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
     # Not in the paper: n-step targets, the discounted sum of up to N rewards of the episode
-    # and gamma^N on the bootstrap (1: eq. (2) as it is). As in D4PG, DrQ-v2 and TD-MPC.
+    # and gamma^N on the bootstrap (fewer at an episode's end; 1: eq. (2) as it is). As in D4PG,
+    # DrQ-v2 and TD-MPC.
     n_step: int = 1
 
 

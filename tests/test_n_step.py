@@ -146,3 +146,23 @@ def test_chains_never_run_past_the_newest_transition():
                                               episode["reward"][4]], rtol=1e-6)
     np.testing.assert_allclose(discount, [GAMMA ** 2, GAMMA], rtol=1e-6)
     np.testing.assert_array_equal(batch.next_obs, episode["next_obs"][[4, 4]])
+
+
+def test_the_learner_trains_on_n_step_batches():
+    """run_updates with n_step = 3 takes the same step as one update on gather_n_step's batch."""
+    rng = np.random.default_rng(4)
+    episodes = synthetic_episodes(rng, [30, 25, 40], [1, 0, 0])
+    replay, _, _ = store(episodes, capacity=128)
+    spec = td3.TD3Spec(3, 2, (-1.0, -1.0), (1.0, 1.0), width=8, batch_size=16, gamma=0.97, n_step=3)
+    state = td3.init(spec, jax.random.PRNGKey(0))
+    got, _ = jax.jit(lambda s, r: td3.run_updates(spec, s, r, jnp.int32(1), 1))(state, replay)
+    key, sample_key, noise_key = jax.random.split(state.key, 3)  # as run_updates draws them
+    index = replay_lib.sample_indices(replay, sample_key, (1, 16))[0]
+    eps = td3.smoothing_noise(spec, noise_key, (1, 16, 2))[0]
+    batch, discount = replay_lib.gather_n_step(replay, index, 3, 0.97)
+    assert float(discount.min()) < 0.97 ** 2  # some rows are 3-step
+    want, _ = td3.update(spec, state._replace(key=key), batch, eps, 0.0, discount)
+    for a, b in zip(jax.tree.leaves(got.critic), jax.tree.leaves(want.critic)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    one_step, _ = td3.update(spec, state._replace(key=key), replay_lib.gather(replay, index), eps)
+    assert not np.allclose(jax.tree.leaves(got.critic)[0], jax.tree.leaves(one_step.critic)[0])
