@@ -79,17 +79,18 @@ def gather_n_step(replay: Replay, index: jax.Array, n: int, gamma: float) -> tup
     capacity = replay.reward.shape[0]
     first = gather(replay, index)
     newer = (replay.position - 1 - index) % capacity  # transitions stored after this one
-    reward, last, taken = first.reward, index, jnp.ones_like(first.reward)
-    going = first.terminal == 0.0
+    reward, end_obs, terminal = first.reward, first.next_obs, first.terminal  # of the chain so far
+    taken = jnp.ones_like(reward)
+    going = terminal == 0.0
     for k in range(1, n):
-        previous, j = (index + k - 1) % capacity, (index + k) % capacity
-        going = going & (k <= newer) & (replay.obs[j] == replay.next_obs[previous]).all(axis=-1)
+        j = (index + k) % capacity
+        going = going & (k <= newer) & (replay.obs[j] == end_obs).all(axis=-1)
         reward = reward + jnp.where(going, gamma ** k * replay.reward[j], 0.0)
-        last = jnp.where(going, j, last)
+        end_obs = jnp.where(going[:, None], replay.next_obs[j], end_obs)
+        terminal = jnp.where(going, replay.terminal[j], terminal)
         taken = taken + going
-        going = going & (replay.terminal[j] == 0.0)
-    batch = Batch(first.obs, first.action, reward, replay.next_obs[last], replay.terminal[last])
-    return batch, jnp.power(jnp.float32(gamma), taken)
+        going = going & (terminal == 0.0)
+    return Batch(first.obs, first.action, reward, end_obs, terminal), jnp.power(jnp.float32(gamma), taken)
 
 
 def sample(replay: Replay, key: jax.Array, batch_size: int) -> Batch:

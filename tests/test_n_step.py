@@ -28,12 +28,13 @@ def store(episodes, capacity, chunk_rows=7):
     return replay, slots, len(rows)
 
 
-def expected(episodes, e, t, n, stored_until):
+def expected(episodes, e, t, n):
     """The n-step target's parts for step t of episode e, from the episode's own lists: rewards
-    summed until n of them, a fall, the episode's end, or the last stored transition."""
+    summed until n of them, a fall, or the episode's end (for the last, unfinished episode: its
+    newest transition)."""
     ep = episodes[e]
     total, m = 0.0, 0
-    while m < n and t + m < len(ep["reward"]) and stored_until(e, t + m):
+    while m < n and t + m < len(ep["reward"]):
         total += GAMMA ** m * ep["reward"][t + m]
         m += 1
         if ep["terminal"][t + m - 1]:
@@ -42,14 +43,12 @@ def expected(episodes, e, t, n, stored_until):
     return total, ep["next_obs"][last], ep["terminal"][last], GAMMA ** m
 
 
-def check_all_slots(replay, slots, episodes, n, count):
-    order = {row: i for i, row in enumerate((e, t) for e, ep in enumerate(episodes) for t in range(len(ep["reward"])))}
-    stored_until = lambda e, t: order[(e, t)] < count  # noqa: E731  (only the rows added so far)
+def check_all_slots(replay, slots, episodes, n):
     index = jnp.arange(int(replay.size))
     batch, discount = replay_lib.gather_n_step(replay, index, n, GAMMA)
     for slot in range(int(replay.size)):
         e, t = slots[slot]
-        reward, next_obs, terminal, disc = expected(episodes, e, t, n, stored_until)
+        reward, next_obs, terminal, disc = expected(episodes, e, t, n)
         np.testing.assert_allclose(batch.reward[slot], reward, rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(batch.next_obs[slot], next_obs)
         assert batch.terminal[slot] == terminal
@@ -76,7 +75,7 @@ def test_chains_stop_at_falls_time_outs_and_the_newest_transition_across_the_rin
     episodes = synthetic_episodes(rng, [6, 1, 9, 2, 12, 4, 1, 15, 10, 11, 12], [1, 0, 0, 1, 1, 0, 1, 0, 1, 0, 0])
     replay, slots, count = store(episodes, capacity=40)
     assert int(replay.size) == 40 and int(replay.position) == count % 40  # wrapped
-    check_all_slots(replay, slots, episodes, n, count)
+    check_all_slots(replay, slots, episodes, n)
 
 
 def test_one_step_chains_are_the_stored_transitions():
@@ -108,8 +107,8 @@ def test_chains_follow_real_bipedal_walker_episodes():
                 break
         episodes.append({name: np.array(values, np.float32) for name, values in ep.items()})
     env.close()
-    replay, slots, count = store(episodes, capacity=1000, chunk_rows=64)
-    check_all_slots(replay, slots, episodes, 4, count)
+    replay, slots, _ = store(episodes, capacity=1000, chunk_rows=64)
+    check_all_slots(replay, slots, episodes, 4)
 
 
 def test_n_step_target_is_eq2_with_gamma_to_the_m():
@@ -166,3 +165,15 @@ def test_the_learner_trains_on_n_step_batches():
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     one_step, _ = td3.update(spec, state._replace(key=key), replay_lib.gather(replay, index), eps)
     assert not np.allclose(jax.tree.leaves(got.critic)[0], jax.tree.leaves(one_step.critic)[0])
+
+
+def test_a_fall_ends_the_chain_even_where_the_next_slot_would_continue_it():
+    rng = np.random.default_rng(5)
+    episode = synthetic_episodes(rng, [8], [0])[0]
+    episode["terminal"][2] = 1.0  # a fall at step 2, with step 3 stored as if it went on
+    replay, _, _ = store([episode], capacity=16)
+    batch, discount = replay_lib.gather_n_step(replay, jnp.array([1, 2]), 3, GAMMA)
+    np.testing.assert_allclose(batch.reward, [episode["reward"][1] + GAMMA * episode["reward"][2],
+                                              episode["reward"][2]], rtol=1e-6)
+    np.testing.assert_allclose(discount, [GAMMA ** 2, GAMMA], rtol=1e-6)
+    np.testing.assert_array_equal(batch.terminal, [1.0, 1.0])
