@@ -28,6 +28,9 @@ every 10k steps):
 - walker-ln / walker-ln-utd2 / walker-ln-utd4: layer-normed critics, with 1, 2 or 4 updates per env step.
 - walker-nstep3 / walker-nstep5: `walker` with 3- or 5-step targets (`algorithm.n_step`).
 - walker-tau-0.02 / walker-tau-0.05: `walker` with a target rate of 0.02 or 0.05 (not 0.005).
+- walker-tau-0.02-decay-60k: tau 0.02 with the exploration noise decayed by 60k steps (not 150k).
+- walker-tau-0.02-then-0.005: tau 0.02 for the first 50k steps, then a branch of it with tau 0.005
+  (the first part is trained into runs/learning/first-parts/; the branch's logs hold both parts).
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -75,6 +78,15 @@ VARIANTS = {
     # faster-moving targets (TD3-FORK's tau): values propagate in fewer updates
     "walker-tau-0.02": ("walker", ["algorithm.tau=0.02"]),
     "walker-tau-0.05": ("walker", ["algorithm.tau=0.05"]),
+    # tau 0.02 finds a slow ~290 walk by 50k with sigma still 0.15: decay the noise by 60k too
+    "walker-tau-0.02-decay-60k": ("walker", ["algorithm.tau=0.02", "noise.decay_steps=60000"]),
+    # or find the walk with tau 0.02 and refine it with the paper's slow targets (a branch, below)
+    "walker-tau-0.02-then-0.005": ("walker", ["algorithm.tau=0.02"]),
+}
+# variants trained in two parts: to AT env steps as in VARIANTS, then branched (`td3walker train
+# --resume FIRST --run-dir RUN`) with these settings changed; the first part is not kept
+BRANCHED = {
+    "walker-tau-0.02-then-0.005": (50_000, ["algorithm.tau=0.005"]),
 }
 
 
@@ -82,6 +94,26 @@ def train_one(variant: str, seed: int, steps: int) -> str:
     run_dir = RUNS / f"{variant}-seed{seed}"
     if finished_steps(run_dir) >= steps and (run_dir / "policy.safetensors").exists():
         keep(run_dir)
+        return f"{run_dir.name}: kept"
+    if variant in BRANCHED and not (run_dir / "checkpoint.safetensors").exists():
+        at, changes = BRANCHED[variant]
+        first = RUNS / "first-parts" / run_dir.name
+        message = train_part(variant, seed, at, first)
+        if finished_steps(first) < at:
+            return message
+        shutil.rmtree(run_dir, ignore_errors=True)  # a branch starts in a new directory
+        cmd = ["td3walker", "train", "--resume", str(first), "--run-dir", str(run_dir), "--steps", str(steps), "--quiet"]
+        for item in changes:
+            cmd += ["--set", item]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        keep(run_dir)
+        return f"{message}\n{run_dir.name}: exit {out.returncode}\n{out.stdout}{out.stderr[-2000:]}"
+    return train_part(variant, seed, steps, run_dir, kept=True)
+
+
+def train_part(variant: str, seed: int, steps: int, run_dir: Path, kept: bool = False) -> str:
+    """Train VARIANTS[variant] with `seed` for `steps` env steps into run_dir (resumed if it was interrupted)."""
+    if finished_steps(run_dir) >= steps and (run_dir / "checkpoint.safetensors").exists():
         return f"{run_dir.name}: kept"
     if (run_dir / "checkpoint.safetensors").exists():  # an interrupted run: continue it exactly
         cmd = ["td3walker", "train", "--resume", str(run_dir), "--steps", str(steps), "--quiet"]
@@ -94,7 +126,8 @@ def train_one(variant: str, seed: int, steps: int) -> str:
         for item in overrides + ["training.eval_episodes=20", "training.eval_every=10000"]:
             cmd += ["--set", item]
     out = subprocess.run(cmd, capture_output=True, text=True)
-    keep(run_dir)
+    if kept:
+        keep(run_dir)
     return f"{run_dir.name}: exit {out.returncode}\n{out.stdout}{out.stderr[-2000:]}"
 
 

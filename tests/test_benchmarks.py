@@ -140,3 +140,43 @@ def test_falls_report_tells_the_obstacles_apart():
               for kind in ("stump", "stairs", "pit")}
     assert widths == {"stump": {1, 2}, "stairs": {4}, "pit": {1}}
     assert sum(k == "pit" for k, _, _ in found) % 2 == 0  # a pit has two walls
+
+
+def test_learning_trains_a_branched_variant_in_two_parts(tmp_path, monkeypatch):
+    """`learning.py run` trains a BRANCHED variant to its branch step, branches that run with
+    the changed settings, and keeps only the branch's CSVs; a finished run is not trained again."""
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        import learning
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    monkeypatch.setattr(learning, "RUNS", tmp_path / "runs")
+    monkeypatch.setattr(learning, "KEPT", tmp_path / "kept")
+    commands = []
+
+    def fake_train(cmd, **kwargs):  # writes what a finished `td3walker train` leaves behind
+        commands.append(cmd)
+        run_dir = Path(cmd[cmd.index("--run-dir") + 1] if "--run-dir" in cmd else cmd[cmd.index("--resume") + 1])
+        run_dir.mkdir(parents=True, exist_ok=True)
+        steps = int(cmd[cmd.index("--steps") + 1])
+        (run_dir / "evaluations.csv").write_text(f"env_steps,mean\n{steps},{len(commands)}\n")
+        for name in ("episodes.csv", "config.toml", "checkpoint.safetensors", "policy.safetensors"):
+            (run_dir / name).write_text(str(cmd))
+        return subprocess.CompletedProcess(cmd, 0, "", "")
+
+    monkeypatch.setattr(learning.subprocess, "run", fake_train)
+    variant = "walker-tau-0.02-then-0.005"
+    at, changes = learning.BRANCHED[variant]
+    learning.train_one(variant, 3, 2 * at)
+    first, branch = commands
+    first_dir = tmp_path / "runs" / "first-parts" / f"{variant}-seed3"
+    assert first[first.index("--run-dir") + 1] == str(first_dir)
+    assert first[first.index("--steps") + 1] == str(at) and first[first.index("--seed") + 1] == "3"
+    assert "algorithm.tau=0.02" in first and "algorithm.tau=0.005" not in first
+    assert branch[branch.index("--resume") + 1] == str(first_dir)
+    assert branch[branch.index("--run-dir") + 1] == str(tmp_path / "runs" / f"{variant}-seed3")
+    assert branch[branch.index("--steps") + 1] == str(2 * at)
+    assert [branch[i + 1] for i, arg in enumerate(branch) if arg == "--set"] == changes
+    assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == [f"{variant}-seed3"]
+    assert (tmp_path / "kept" / f"{variant}-seed3" / "evaluations.csv").read_text().endswith(f"{2 * at},2\n")
+    assert learning.train_one(variant, 3, 2 * at).endswith("kept") and len(commands) == 2
