@@ -31,6 +31,8 @@ every 10k steps):
 - walker-tau-0.02-decay-60k: tau 0.02 with the exploration noise decayed by 60k steps (not 150k).
 - walker-tau-0.02-then-0.005: tau 0.02 for the first 50k steps, then a branch of it with tau 0.005
   (the first part is trained into runs/learning/first-parts/; the branch's logs hold both parts).
+- walker-tau-0.02-utd2-b128: tau 0.02 with two updates per env step on batches of 128 (not one
+  of 256), about the same compute per env step.
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -82,6 +84,9 @@ VARIANTS = {
     "walker-tau-0.02-decay-60k": ("walker", ["algorithm.tau=0.02", "noise.decay_steps=60000"]),
     # or find the walk with tau 0.02 and refine it with the paper's slow targets (a branch, below)
     "walker-tau-0.02-then-0.005": ("walker", ["algorithm.tau=0.02"]),
+    # twice the updates at half the batch: about the same update time per env step
+    "walker-tau-0.02-utd2-b128": ("walker", ["algorithm.tau=0.02", "algorithm.updates_per_step=2",
+                                             "algorithm.batch_size=128"]),
 }
 # variants trained in two parts: to AT env steps as in VARIANTS, then branched (`td3walker train
 # --resume FIRST --run-dir RUN`) with these settings changed; the first part is not kept
