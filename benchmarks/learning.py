@@ -105,35 +105,37 @@ def train_one(variant: str, seed: int, steps: int) -> str:
     if variant in BRANCHED and not (run_dir / "checkpoint.safetensors").exists():
         at, changes = BRANCHED[variant]
         first = RUNS / "first-parts" / run_dir.name
-        message = train_part(variant, seed, at, first)
+        message = f"{first.name} (first part): kept"
         if finished_steps(first) < at:
-            return message
+            message = run_command(train_command(variant, seed, at, first), first)
+            if finished_steps(first) < at:
+                return message
         shutil.rmtree(run_dir, ignore_errors=True)  # a branch starts in a new directory
-        cmd = ["td3walker", "train", "--resume", str(first), "--run-dir", str(run_dir), "--steps", str(steps), "--quiet"]
-        for item in changes:
-            cmd += ["--set", item]
-        out = subprocess.run(cmd, capture_output=True, text=True)
-        keep(run_dir)
-        return f"{message}\n{run_dir.name}: exit {out.returncode}\n{out.stdout}{out.stderr[-2000:]}"
-    return train_part(variant, seed, steps, run_dir, kept=True)
+        branch = ["td3walker", "train", "--resume", str(first), "--run-dir", str(run_dir), "--steps", str(steps),
+                  "--quiet"] + [arg for item in changes for arg in ("--set", item)]
+        return message + "\n" + run_command(branch, run_dir)
+    return run_command(train_command(variant, seed, steps, run_dir), run_dir)
 
 
-def train_part(variant: str, seed: int, steps: int, run_dir: Path, kept: bool = False) -> str:
-    """Train VARIANTS[variant] with `seed` for `steps` env steps into run_dir (resumed if it was interrupted)."""
-    if finished_steps(run_dir) >= steps and (run_dir / "checkpoint.safetensors").exists():
-        return f"{run_dir.name}: kept"
+def train_command(variant: str, seed: int, steps: int, run_dir: Path) -> list[str]:
+    """`td3walker train` of VARIANTS[variant] with `seed` for `steps` env steps into run_dir,
+    resumed from its checkpoint if it was interrupted."""
     if (run_dir / "checkpoint.safetensors").exists():  # an interrupted run: continue it exactly
-        cmd = ["td3walker", "train", "--resume", str(run_dir), "--steps", str(steps), "--quiet"]
-    else:
-        if run_dir.exists():
-            shutil.rmtree(run_dir)  # started but never checkpointed: start it again
-        preset, overrides = VARIANTS[variant]
-        cmd = ["td3walker", "train", "--preset", preset, "--seed", str(seed), "--steps", str(steps),
-               "--run-dir", str(run_dir), "--quiet"]
-        for item in overrides + ["training.eval_episodes=20", "training.eval_every=10000"]:
-            cmd += ["--set", item]
+        return ["td3walker", "train", "--resume", str(run_dir), "--steps", str(steps), "--quiet"]
+    if run_dir.exists():
+        shutil.rmtree(run_dir)  # started but never checkpointed: start it again
+    preset, overrides = VARIANTS[variant]
+    cmd = ["td3walker", "train", "--preset", preset, "--seed", str(seed), "--steps", str(steps),
+           "--run-dir", str(run_dir), "--quiet"]
+    for item in overrides + ["training.eval_episodes=20", "training.eval_every=10000"]:
+        cmd += ["--set", item]
+    return cmd
+
+
+def run_command(cmd: list[str], run_dir: Path) -> str:
+    """Run a training; keep the CSVs of a run under RUNS itself (not of a first part)."""
     out = subprocess.run(cmd, capture_output=True, text=True)
-    if kept:
+    if run_dir.parent == RUNS:
         keep(run_dir)
     return f"{run_dir.name}: exit {out.returncode}\n{out.stdout}{out.stderr[-2000:]}"
 

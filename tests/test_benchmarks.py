@@ -152,10 +152,11 @@ def test_learning_trains_a_branched_variant_in_two_parts(tmp_path, monkeypatch):
         sys.path.remove(str(BENCHMARKS))
     monkeypatch.setattr(learning, "RUNS", tmp_path / "runs")
     monkeypatch.setattr(learning, "KEPT", tmp_path / "kept")
-    commands = []
+    commands, kept_before = [], []
 
     def fake_train(cmd, **kwargs):  # writes what a finished `td3walker train` leaves behind
         commands.append(cmd)
+        kept_before.append(sorted(p.name for p in (tmp_path / "kept").glob("*")))
         run_dir = Path(cmd[cmd.index("--run-dir") + 1] if "--run-dir" in cmd else cmd[cmd.index("--resume") + 1])
         run_dir.mkdir(parents=True, exist_ok=True)
         steps = int(cmd[cmd.index("--steps") + 1])
@@ -177,6 +178,7 @@ def test_learning_trains_a_branched_variant_in_two_parts(tmp_path, monkeypatch):
     assert branch[branch.index("--run-dir") + 1] == str(tmp_path / "runs" / f"{variant}-seed3")
     assert branch[branch.index("--steps") + 1] == str(2 * at)
     assert [branch[i + 1] for i, arg in enumerate(branch) if arg == "--set"] == changes
+    assert kept_before == [[], []]  # the first part's CSVs are never kept as the variant's run
     assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == [f"{variant}-seed3"]
     assert (tmp_path / "kept" / f"{variant}-seed3" / "evaluations.csv").read_text().endswith(f"{2 * at},2\n")
     assert learning.train_one(variant, 3, 2 * at).endswith("kept") and len(commands) == 2
