@@ -29,7 +29,8 @@ every 10k steps):
 - walker-nstep3 / walker-nstep5: `walker` with 3- or 5-step targets (`algorithm.n_step`).
 - walker-tau-0.02 / walker-tau-0.05: `walker` with a target rate of 0.02 or 0.05 (not 0.005).
 - walker-tau-0.02-decay-60k / walker-tau-0.05-decay-60k: tau 0.02 or 0.05 with the exploration
-  noise decayed by 60k steps (not 150k).
+  noise decayed by 60k steps (not 150k); the second is the preset `walker-fast` but for its name.
+  walker-tau-0.05-decay-40k: tau 0.05, the noise decayed by 40k.
 - walker-tau-0.02-then-0.005: tau 0.02 for the first 50k steps, then a branch of it with tau 0.005
   (the first part is trained into runs/learning/first-parts/; the branch's logs hold both parts).
 - walker-tau-0.02-utd2-b128: tau 0.02 with two updates per env step on batches of 128 (not one
@@ -83,7 +84,9 @@ VARIANTS = {
     "walker-tau-0.05": ("walker", ["algorithm.tau=0.05"]),
     # tau 0.02 finds a slow ~290 walk by 50k with sigma still 0.15: decay the noise by 60k too
     "walker-tau-0.02-decay-60k": ("walker", ["algorithm.tau=0.02", "noise.decay_steps=60000"]),
-    "walker-tau-0.05-decay-60k": ("walker", ["algorithm.tau=0.05", "noise.decay_steps=60000"]),
+    "walker-tau-0.05-decay-60k": ("walker", ["algorithm.tau=0.05", "noise.decay_steps=60000"]),  # = walker-fast
+    # tau 0.05 with decay-60k evaluates ~295-300 by 40k on some seeds: decay by 40k
+    "walker-tau-0.05-decay-40k": ("walker", ["algorithm.tau=0.05", "noise.decay_steps=40000"]),
     # or find the walk with tau 0.02 and refine it with the paper's slow targets (a branch, below)
     "walker-tau-0.02-then-0.005": ("walker", ["algorithm.tau=0.02"]),
     # twice the updates at half the batch: about the same update time per env step

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import itertools
+import importlib.util
 import platform
 import resource
 import sys
@@ -175,6 +176,11 @@ def main() -> None:
     args = parser.parse_args()
     if min(args.batch_sizes) < 1 or min(args.widths) < 1:
         parser.error("--widths and --batch-sizes must be positive integers")
+    for peer in args.peers:  # fail before any measuring, not halfway through it
+        module = {"sb3": "stable_baselines3", "sbx": "sbx"}[peer]
+        if importlib.util.find_spec(module) is None:
+            parser.error(f"--peers {peer} needs {module}: pip install -e '.[bench]', or pass --peers with no name "
+                         "to measure td3walker alone")
 
     rows = []
     env_s = env_step_seconds()

@@ -234,10 +234,13 @@ def cmd_presets(args) -> int:
             tricks.append("terminal on fall only")
         if c.algorithm.gamma != AlgorithmConfig.gamma:  # the reference TD3's discount
             tricks.append(f"discount {c.algorithm.gamma:g}")
+        if c.algorithm.tau != AlgorithmConfig.tau:
+            tricks.append(f"target rate {c.algorithm.tau:g}")
         if c.env.obs_history > 1:
             tricks.append(f"sees the last {c.env.obs_history} observations")
         if c.noise.schedule != "constant":
-            tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}")
+            over = f" over the {c.noise.decay_steps:,} steps after learning starts" if c.noise.schedule == "linear" else ""
+            tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}{over}")
         if c.algorithm.critic_layer_norm:
             tricks.append("layer-normed critics")
         if c.algorithm.keep_successes_every > 1:

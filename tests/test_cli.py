@@ -62,6 +62,8 @@ def test_presets_lists_each(capsys):
         assert env in line and width in line
     assert "plain TD3" in out and "terminal on fall only" in out
     assert "discount 0.97" in next(l for l in out.splitlines() if l.startswith("walker-plus "))
+    fast = next(l for l in out.splitlines() if l.startswith("walker-fast "))
+    assert "target rate 0.05" in fast and "over the 60,000 steps after learning starts" in fast
 
 
 @pytest.mark.parametrize("argv, message", [
