@@ -32,6 +32,18 @@ def test_throughput_times_an_update_and_counts_its_flops(throughput):
     assert 0.4 * small_flops < half_batch_flops < 0.6 * small_flops  # an update's work scales with its batch
 
 
+def test_throughput_names_a_missing_peer_library_before_measuring(throughput, monkeypatch, capsys):
+    real_find_spec = throughput.importlib.util.find_spec
+    monkeypatch.setattr(throughput.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "sbx" else real_find_spec(name, *a))
+    monkeypatch.setattr(throughput, "env_step_seconds", lambda: pytest.fail("measured before checking the peers"))
+    monkeypatch.setattr(sys, "argv", ["throughput.py", "--peers", "sbx"])
+    with pytest.raises(SystemExit) as stop:
+        throughput.main()
+    assert stop.value.code == 2
+    assert "--peers sbx needs sbx: pip install -e '.[bench]'" in capsys.readouterr().err
+
+
 def test_curve_report_reads_the_committed_hardcore_run():
     run = BENCHMARKS / "learning-runs" / "hardcore-seed0"
     out = subprocess.run([sys.executable, str(BENCHMARKS / "curve_report.py"), str(run)],
