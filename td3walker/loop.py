@@ -716,7 +716,8 @@ def truncate_logs(run_dir: Path, env_steps: int) -> None:
         path = run_dir / name
         if not path.exists():
             continue
-        lines = path.read_text().splitlines(keepends=True)
+        with path.open(newline="") as f:  # keep the csv writer's line ends ("\r\n") as they are
+            lines = f.read().splitlines(keepends=True)
         if not lines:
             continue
         header = lines[0].rstrip("\r\n").split(",")
@@ -729,7 +730,7 @@ def truncate_logs(run_dir: Path, env_steps: int) -> None:
 
         kept = [lines[0]] + [line for line in lines[1:] if before_checkpoint(line)]
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text("".join(kept))
+        tmp.write_text("".join(kept), newline="")
         os.replace(tmp, path)
 
 

@@ -97,6 +97,8 @@ def test_resume_can_extend_the_budget(tmp_path):
     td3walker.train(short, tmp_path / "run", tensorboard=False)
     result = td3walker.resume(tmp_path / "run", total_steps=1500, tensorboard=False)
     assert result.env_steps == 1500 and result.updates == 1000
+    raw = (tmp_path / "run" / "episodes.csv").read_bytes()  # the rows kept from before end as the new ones do
+    assert raw.count(b"\n") > 2 and raw.count(b"\r\n") == raw.count(b"\n")
 
 
 def test_resume_bad_input(tmp_path, capsys):
