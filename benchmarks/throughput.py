@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import itertools
 import importlib.util
+import itertools
 import platform
 import resource
 import sys
