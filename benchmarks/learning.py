@@ -29,12 +29,20 @@ every 10k steps):
 - walker-nstep3 / walker-nstep5: `walker` with 3- or 5-step targets (`algorithm.n_step`).
 - walker-tau-0.02 / walker-tau-0.05: `walker` with a target rate of 0.02 or 0.05 (not 0.005).
 - walker-tau-0.02-decay-60k / walker-tau-0.05-decay-60k: tau 0.02 or 0.05 with the exploration
-  noise decayed by 60k steps (not 150k); the second is the preset `walker-fast` but for its name.
+  noise decayed by 60k steps (not 150k); the second is the preset `walker-fast` without its
+  moving average of the actor (`training.policy_ema_steps`).
   walker-tau-0.05-decay-40k: tau 0.05, the noise decayed by 40k.
 - walker-tau-0.02-then-0.005: tau 0.02 for the first 50k steps, then a branch of it with tau 0.005
   (the first part is trained into runs/learning/first-parts/; the branch's logs hold both parts).
 - walker-tau-0.02-utd2-b128: tau 0.02 with two updates per env step on batches of 128 (not one
   of 256), about the same compute per env step.
+- fast-starts-2k / fast-sigma-0.1 / fast-delay-1 / fast-tau-0.1 / fast-fall-10 / fast-fall-30:
+  `walker-fast` with learning from 2k env steps, exploration noise from 0.1 (not 0.2), an actor
+  update after every critic update, a target rate of 0.1, or a fall reward of -10 or -30: short
+  screens (60k steps, 3-5 seeds) for the goal of a median first 300 under 40k env steps.
+- walker-fast-ema: the preset `walker-fast`, whose evaluated and saved policy is the moving
+  average of its actor over about 1,280 env steps (`training.policy_ema_steps`); it trains
+  exactly as walker-tau-0.05-decay-60k, so the two are compared seed by seed.
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -84,7 +92,8 @@ VARIANTS = {
     "walker-tau-0.05": ("walker", ["algorithm.tau=0.05"]),
     # tau 0.02 finds a slow ~290 walk by 50k with sigma still 0.15: decay the noise by 60k too
     "walker-tau-0.02-decay-60k": ("walker", ["algorithm.tau=0.02", "noise.decay_steps=60000"]),
-    "walker-tau-0.05-decay-60k": ("walker", ["algorithm.tau=0.05", "noise.decay_steps=60000"]),  # = walker-fast
+    # the next: `walker-fast` less its moving average of the actor
+    "walker-tau-0.05-decay-60k": ("walker", ["algorithm.tau=0.05", "noise.decay_steps=60000"]),
     # tau 0.05 with decay-60k evaluates ~295-300 by 40k on some seeds: decay by 40k
     "walker-tau-0.05-decay-40k": ("walker", ["algorithm.tau=0.05", "noise.decay_steps=40000"]),
     # or find the walk with tau 0.02 and refine it with the paper's slow targets (a branch, below)
@@ -92,6 +101,16 @@ VARIANTS = {
     # twice the updates at half the batch: about the same update time per env step
     "walker-tau-0.02-utd2-b128": ("walker", ["algorithm.tau=0.02", "algorithm.updates_per_step=2",
                                              "algorithm.batch_size=128"]),
+    # screens on top of walker-fast (as it was when they ran: the online actor evaluated) for the
+    # goal of a median first 300 under 40k env steps
+    "fast-starts-2k": ("walker-fast", ["training.policy_ema_steps=0", "algorithm.learning_starts=2000"]),
+    "fast-sigma-0.1": ("walker-fast", ["training.policy_ema_steps=0", "noise.sigma=0.1"]),
+    "fast-delay-1": ("walker-fast", ["training.policy_ema_steps=0", "algorithm.policy_delay=1"]),
+    "fast-tau-0.1": ("walker-fast", ["training.policy_ema_steps=0", "algorithm.tau=0.1"]),
+    "fast-fall-10": ("walker-fast", ["training.policy_ema_steps=0", "env.fall_reward=-10.0"]),
+    "fast-fall-30": ("walker-fast", ["training.policy_ema_steps=0", "env.fall_reward=-30.0"]),
+    # walker-fast evaluating (and saving) the moving average of its actor over ~1,280 env steps
+    "walker-fast-ema": ("walker-fast", ["training.policy_ema_steps=1280"]),
 }
 # variants trained in two parts: to AT env steps as in VARIANTS, then branched (`td3walker train
 # --resume FIRST --run-dir RUN`) with these settings changed; the first part is not kept

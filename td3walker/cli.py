@@ -247,6 +247,8 @@ def cmd_presets(args) -> int:
             tricks.append(f"stores 1 in {c.algorithm.keep_successes_every} episodes that do not fall")
         if c.training.average_from:
             tricks.append(f"weight average of the policies from {c.training.average_from:,} steps")
+        if c.training.policy_ema_steps:
+            tricks.append(f"moving average of the actor over {c.training.policy_ema_steps:,} steps")
         print(f"{name:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
     return 0
 

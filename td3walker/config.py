@@ -93,6 +93,10 @@ class TrainingConfig:
     checkpoint_every: int = 50_000  # env steps; 0 writes checkpoints only at the end
     chunk_size: int = 64  # env steps collected between two dispatches of the learner
     average_from: int = 0  # env steps; > 0: keep average.safetensors, the weight average of the policies evaluated since
+    # env steps; > 0: the policy evaluated and saved is an exponential moving average of the
+    # actor's weights over about this many env steps (not in the paper; the exploring actor
+    # stays the online one, so training is unchanged). 0: the online actor, as in TD3.
+    policy_ema_steps: int = 0
     preset: str = ""  # name of the preset this config came from, for the record
 
 
@@ -271,6 +275,7 @@ def validate(config: TD3Config) -> None:
     _check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
            "0 when training.eval_every is 0 (it averages the evaluated policies; set "
            "training.average_from = 0 too)", tr.average_from)
+    _check(tr.policy_ema_steps >= 0, "training.policy_ema_steps", ">= 0 (0: the online actor)", tr.policy_ema_steps)
     for section in fields(config):  # no setting is meant to be infinite or NaN
         table = getattr(config, section.name)
         for key in fields(table):

@@ -332,6 +332,7 @@ class _Loop:
         self.last_return: float | None = None
         self.recent_returns: deque[float] = deque(maxlen=100)  # true returns, for FORK's weight
         self.actor: Policy | None = None  # the exploring actor: one chunk of updates behind the learner
+        self.ema_layers: list[dict[str, np.ndarray]] | None = None  # training.policy_ema_steps > 0: the output policy
         # how the current episode began and what it did, so a resumed run can replay it exactly
         self.episode_reset: dict = {}
         self.episode_actions: list[np.ndarray] = []
@@ -376,6 +377,8 @@ class _Loop:
         n_layers = len(self.state.actor)
         self.actor = Policy([{"w": arrays[f"actor.{i}.w"], "b": arrays[f"actor.{i}.b"]} for i in range(n_layers)],
                             self.low, self.high)
+        if self.config.training.policy_ema_steps and "ema.0.w" in arrays:  # else (a branch that turns it on): from the actor
+            self.ema_layers = [{"w": arrays[f"ema.{i}.w"], "b": arrays[f"ema.{i}.b"]} for i in range(n_layers)]
         reset = loop["episode_reset"]
         if "seed" in reset:
             self.reset_env(seed=reset["seed"])
@@ -475,6 +478,8 @@ class _Loop:
             try:
                 if self.actor is None:
                     self.actor = self.policy()
+                if t.policy_ema_steps and self.ema_layers is None:
+                    self.ema_layers = self.actor.layers
                 pending_metrics = None
                 while self.env_steps < t.total_steps and stop.signal is None:
                     before = self.env_steps
@@ -482,6 +487,8 @@ class _Loop:
                     self.chunk_start = self.loop_state(), self.array_sources()
                     chunk, n_new = self.collect(n, self.actor)
                     self.actor = self.policy()  # waits for the chunk in flight; one chunk old from here on
+                    if t.policy_ema_steps:
+                        self.ema_layers = ema_update(self.ema_layers, self.actor.layers, n, t.policy_ema_steps)
                     if pending_metrics is not None:
                         self.log_learner(*pending_metrics)
                     n_updates = updates_due(self.config, self.env_steps) - self.updates_dispatched
@@ -563,7 +570,14 @@ class _Loop:
         return n
 
     def policy(self) -> Policy:
+        """The online actor (the one that explores)."""
         return Policy(td3.actor_numpy(self.state), self.low, self.high, self.policy_metadata())
+
+    def output_policy(self) -> Policy:
+        """The policy evaluated and saved: the online actor, or its moving average."""
+        if self.ema_layers is None:
+            return self.policy()
+        return Policy(self.ema_layers, self.low, self.high, self.policy_metadata())
 
     def policy_metadata(self) -> dict:
         counted = self.chunk_start[0] if self.chunk_start else {"env_steps": self.env_steps, "episodes": self.episodes}
@@ -585,7 +599,7 @@ class _Loop:
         self.finish_evaluation()
         self.check_finite()
         t = self.config.training
-        policy = self.policy()
+        policy = self.output_policy()
         def evaluate() -> tuple[EvalResult, float]:  # in the eval thread: numpy and the env only
             result = run_episodes(policy, self.config.env.id, t.eval_episodes, EVAL_SEED_OFFSET + 1000 * t.seed,
                                   policy=policy)
@@ -671,14 +685,16 @@ class _Loop:
                 "recent_returns": list(self.recent_returns),
                 "wall_seconds": time.perf_counter() - self.wall_start}
 
-    def array_sources(self) -> tuple[Policy, list[np.ndarray], list[tuple]]:
+    def array_sources(self) -> tuple[Policy, list[np.ndarray], list[tuple], list[dict] | None]:
         """What ``loop_arrays`` is made from, copied as lists of references: cheap enough for
         every chunk, and the arrays are only built when a checkpoint is written."""
-        return self.actor or self.policy(), list(self.episode_actions), list(self.pending)
+        return self.actor or self.policy(), list(self.episode_actions), list(self.pending), self.ema_layers
 
     def loop_arrays(self, sources: tuple | None = None) -> dict[str, np.ndarray]:
-        actor, episode_actions, pending = sources or self.array_sources()
+        actor, episode_actions, pending, ema_layers = sources or self.array_sources()
         arrays = {f"actor.{i}.{k}": layer[k] for i, layer in enumerate(actor.layers) for k in ("w", "b")}
+        if ema_layers is not None:
+            arrays.update({f"ema.{i}.{k}": layer[k] for i, layer in enumerate(ema_layers) for k in ("w", "b")})
         arrays["episode_actions"] = np.array(episode_actions, np.float32).reshape(-1, self.spec.act_dim)
         if self.keep_every > 1:  # the transitions queued for the buffer
             for name, column in zip(replay_lib.Batch._fields, self.pending_columns(pending)):
@@ -702,11 +718,20 @@ class _Loop:
     def save_all(self, final: bool) -> None:
         try:
             self.save_checkpoint()
-            self.policy().save(self.run_dir / POLICY_NAME)
+            self.output_policy().save(self.run_dir / POLICY_NAME)
         finally:
             if final:
                 self.logger.close()
                 self.env.close()
+
+
+def ema_update(average: list[dict[str, np.ndarray]], layers: list[dict[str, np.ndarray]], steps: int,
+               horizon: int) -> list[dict[str, np.ndarray]]:
+    """The moving average of the actor's weights after ``steps`` more env steps: it keeps
+    exp(-steps / horizon) of itself and takes the rest from ``layers``, the actor now (new
+    arrays: the old ones may be held by a checkpoint being written)."""
+    keep = np.float32(math.exp(-steps / horizon))
+    return [{k: keep * a[k] + (1 - keep) * layer[k] for k in ("w", "b")} for a, layer in zip(average, layers)]
 
 
 def truncate_logs(run_dir: Path, env_steps: int) -> None:

@@ -64,6 +64,7 @@ def test_presets_lists_each(capsys):
     assert "discount 0.97" in next(l for l in out.splitlines() if l.startswith("walker-plus "))
     fast = next(l for l in out.splitlines() if l.startswith("walker-fast "))
     assert "target rate 0.05" in fast and "over the 60,000 steps after learning starts" in fast
+    assert "moving average of the actor over 1,280 steps" in fast
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -26,9 +26,10 @@ def test_presets_exist_and_differ_as_documented():
     assert v3_plus.algorithm.gamma == 0.97 and v3_plus.training.average_from == 230_000
     as_walker = v3_plus.override("algorithm.gamma", 0.99).override("training.average_from", 0)
     assert as_walker.override("training.preset", "walker") == walker
-    fast = TD3Config.preset("walker-fast")  # `walker` with faster targets and a shorter noise decay
-    assert fast.algorithm.tau == 0.05 and fast.noise.decay_steps == 60_000
-    as_walker = fast.override("algorithm.tau", 0.005).override("noise.decay_steps", 150_000)
+    fast = TD3Config.preset("walker-fast")  # `walker` with faster targets, a shorter noise decay, an averaged actor
+    assert fast.algorithm.tau == 0.05 and fast.noise.decay_steps == 60_000 and fast.training.policy_ema_steps == 1280
+    as_walker = fast.override("algorithm.tau", 0.005).override("noise.decay_steps", 150_000).override(
+        "training.policy_ema_steps", 0)
     assert as_walker.override("training.preset", "walker") == walker
 
 

@@ -56,6 +56,48 @@ def test_average_from_keeps_the_weight_average_of_the_later_evaluated_policies(t
     assert not np.allclose(members[0].layers[0]["w"], members[2].layers[0]["w"])  # the members did differ
 
 
+def test_policy_ema_steps_evaluates_and_saves_the_moving_average_of_the_exploring_actors(tmp_path, monkeypatch):
+    """The saved and evaluated policy is exp(-n/H)-weighted average of the actor snapshots the
+    loop explored with (one per chunk of n env steps), recomputed here in float64; the online
+    actor, which explores, is unchanged by it."""
+    from td3walker import loop as loop_lib, td3
+
+    snapshots = []
+    real = td3.actor_numpy
+    monkeypatch.setattr(loop_lib.td3, "actor_numpy", lambda state: snapshots.append(real(state)) or snapshots[-1])
+    horizon, chunk = 300, 50
+    config = pendulum_config(total_steps=1500, eval_every=500, eval_episodes=1, chunk_size=chunk,
+                             policy_ema_steps=horizon).override("algorithm.learning_starts", 200)
+    td3walker.train(config, tmp_path / "ema", tensorboard=False)
+    # one snapshot before the first chunk and one after each chunk: 1 + 1500/50 (none is taken to save)
+    assert len(snapshots) == 1 + 1500 // chunk
+    keep = np.exp(-chunk / horizon)
+    expected = [{k: layer[k].astype(np.float64) for k in ("w", "b")} for layer in snapshots[0]]
+    evaluated = {}
+    for i, snapshot in enumerate(snapshots[1:], start=1):
+        expected = [{k: keep * e[k] + (1 - keep) * s[k] for k in ("w", "b")} for e, s in zip(expected, snapshot)]
+        if (i * chunk) % 500 == 0:
+            evaluated[i * chunk] = expected
+    saved = td3walker.load_policy(tmp_path / "ema" / "policy.safetensors")
+    for layer, want in zip(saved.layers, expected):
+        np.testing.assert_allclose(layer["w"], want["w"], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(layer["b"], want["b"], rtol=1e-5, atol=1e-6)
+    for step, want in evaluated.items():  # the evaluated policies are the average at their step
+        kept = td3walker.load_policy(tmp_path / "ema" / "eval-policies" / f"step-{step}.safetensors")
+        np.testing.assert_allclose(kept.layers[0]["w"], want[0]["w"], rtol=1e-5, atol=1e-6)
+    from safetensors.numpy import load_file
+    online = load_file(str(tmp_path / "ema" / "checkpoint.safetensors"))["learner.actor[0]['w']"]
+    assert not np.allclose(saved.layers[0]["w"], online, atol=1e-3)  # not the online actor
+
+    # the moving average changes what is saved, not how the run trains: without it, the same
+    # episodes, and the policy saved is that online actor
+    plain = td3walker.train(config.override("training.policy_ema_steps", 0), tmp_path / "plain", tensorboard=False)
+    without_clock = lambda run: [{k: v for k, v in row.items() if k != "wall_seconds"}  # noqa: E731
+                                 for row in read_csv(tmp_path / run / "episodes.csv")]
+    assert without_clock("plain") == without_clock("ema")
+    np.testing.assert_array_equal(td3walker.load_policy(plain.policy_path).layers[0]["w"], online)
+
+
 def test_same_seed_same_run(tmp_path):
     config = pendulum_config(total_steps=1500, eval_every=0)
     a = td3walker.train(config, tmp_path / "a", tensorboard=False)
