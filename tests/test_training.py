@@ -57,7 +57,7 @@ def test_average_from_keeps_the_weight_average_of_the_later_evaluated_policies(t
 
 
 def test_policy_ema_steps_evaluates_and_saves_the_moving_average_of_the_exploring_actors(tmp_path, monkeypatch):
-    """The saved and evaluated policy is exp(-n/H)-weighted average of the actor snapshots the
+    """The saved and evaluated policy is the exp(-n/H)-weighted average of the actor snapshots the
     loop explored with (one per chunk of n env steps), recomputed here in float64; the online
     actor, which explores, is unchanged by it."""
     from td3walker import loop as loop_lib, td3
