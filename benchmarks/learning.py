@@ -43,6 +43,8 @@ every 10k steps):
 - walker-fast-ema: the preset `walker-fast`, whose evaluated and saved policy is the moving
   average of its actor over about 1,280 env steps (`training.policy_ema_steps`); it trains
   exactly as walker-tau-0.05-decay-60k, so the two are compared seed by seed.
+- fast-ema-starts-2k / fast-ema-sigma-0.1: two of the screens again on `walker-fast` as it is now
+  (with the moving average).
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
@@ -111,6 +113,9 @@ VARIANTS = {
     "fast-fall-30": ("walker-fast", ["training.policy_ema_steps=0", "env.fall_reward=-30.0"]),
     # walker-fast evaluating (and saving) the moving average of its actor over ~1,280 env steps
     "walker-fast-ema": ("walker-fast", ["training.policy_ema_steps=1280"]),
+    # and the same screens with the moving average (walker-fast as it is now)
+    "fast-ema-starts-2k": ("walker-fast", ["algorithm.learning_starts=2000"]),
+    "fast-ema-sigma-0.1": ("walker-fast", ["noise.sigma=0.1"]),
 }
 # variants trained in two parts: to AT env steps as in VARIANTS, then branched (`td3walker train
 # --resume FIRST --run-dir RUN`) with these settings changed; the first part is not kept
