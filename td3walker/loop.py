@@ -41,7 +41,8 @@ from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
 from td3walker.noise import exploration_sigma
 from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_evaluated_policies,
-                              eval_policy_path, evaluated_policy_files, load_policy_file)
+                              eval_policy_path, evaluated_policy_files, layer_tensors, layers_from_tensors,
+                              load_policy_file)
 
 CONFIG_NAME = "config.toml"
 BRANCH_NAME = "branch.json"  # in a branched run: where it came from and what changed
@@ -375,10 +376,9 @@ class _Loop:
         self.rng.bit_generator.state = loop["numpy_rng"]
         self.wall_start = time.perf_counter() - loop["wall_seconds"]
         n_layers = len(self.state.actor)
-        self.actor = Policy([{"w": arrays[f"actor.{i}.w"], "b": arrays[f"actor.{i}.b"]} for i in range(n_layers)],
-                            self.low, self.high)
+        self.actor = Policy(layers_from_tensors(arrays, n_layers), self.low, self.high)
         if self.config.training.policy_ema_steps and "ema.0.w" in arrays:  # else (a branch that turns it on): from the actor
-            self.ema_layers = [{"w": arrays[f"ema.{i}.w"], "b": arrays[f"ema.{i}.b"]} for i in range(n_layers)]
+            self.ema_layers = layers_from_tensors(arrays, n_layers, prefix="ema")
         reset = loop["episode_reset"]
         if "seed" in reset:
             self.reset_env(seed=reset["seed"])
@@ -692,9 +692,9 @@ class _Loop:
 
     def loop_arrays(self, sources: tuple | None = None) -> dict[str, np.ndarray]:
         actor, episode_actions, pending, ema_layers = sources or self.array_sources()
-        arrays = {f"actor.{i}.{k}": layer[k] for i, layer in enumerate(actor.layers) for k in ("w", "b")}
+        arrays = layer_tensors(actor.layers)
         if ema_layers is not None:
-            arrays.update({f"ema.{i}.{k}": layer[k] for i, layer in enumerate(ema_layers) for k in ("w", "b")})
+            arrays.update(layer_tensors(ema_layers, prefix="ema"))
         arrays["episode_actions"] = np.array(episode_actions, np.float32).reshape(-1, self.spec.act_dim)
         if self.keep_every > 1:  # the transitions queued for the buffer
             for name, column in zip(replay_lib.Batch._fields, self.pending_columns(pending)):

@@ -87,13 +87,23 @@ class Policy:
         meta = dict(self.metadata, **metadata, format=FORMAT, obs_dim=self.obs_dim, act_dim=self.act_dim,
                     hidden_sizes=[l["w"].shape[1] for l in self.layers[:-1]],
                     action_low=self.action_low.tolist(), action_high=self.action_high.tolist())
-        tensors = {f"actor.{i}.{name}": np.ascontiguousarray(layer[name])
-                   for i, layer in enumerate(self.layers) for name in ("w", "b")}
+        tensors = layer_tensors(self.layers)
         tmp = path.with_name(path.name + ".tmp")
         save_file(tensors, str(tmp), metadata={METADATA_KEY: json.dumps(meta)})
         os.replace(tmp, path)
         self.metadata = {k: v for k, v in meta.items() if k not in _DERIVED}
         return path
+
+
+def layer_tensors(layers: list[dict[str, np.ndarray]], prefix: str = "actor") -> dict[str, np.ndarray]:
+    """An MLP's layers as flat named tensors, ``PREFIX.{i}.w`` / ``PREFIX.{i}.b``."""
+    return {f"{prefix}.{i}.{name}": np.ascontiguousarray(layer[name]) for i, layer in enumerate(layers)
+            for name in ("w", "b")}
+
+
+def layers_from_tensors(tensors: dict[str, np.ndarray], n_layers: int, prefix: str = "actor") -> list[dict]:
+    """The inverse of ``layer_tensors`` (a missing tensor raises KeyError naming it)."""
+    return [{"w": tensors[f"{prefix}.{i}.w"], "b": tensors[f"{prefix}.{i}.b"]} for i in range(n_layers)]
 
 
 _DERIVED = ("format", "obs_dim", "act_dim", "hidden_sizes", "action_low", "action_high")
@@ -114,7 +124,7 @@ def load_policy_file(path: str | Path) -> Policy:
         raise PolicyFileError(f"{path}: not a readable safetensors policy file ({exc})") from None
     try:
         n_layers = len(meta["hidden_sizes"]) + 1
-        layers = [{"w": tensors[f"actor.{i}.w"], "b": tensors[f"actor.{i}.b"]} for i in range(n_layers)]
+        layers = layers_from_tensors(tensors, n_layers)
         policy = Policy(layers, np.asarray(meta["action_low"]), np.asarray(meta["action_high"]),
                         {k: v for k, v in meta.items() if k not in _DERIVED})
         _check_shapes(path, policy, meta)
