@@ -116,6 +116,19 @@ VARIANTS = {
     # and the same screens with the moving average (walker-fast as it is now)
     "fast-ema-starts-2k": ("walker-fast", ["algorithm.learning_starts=2000"]),
     "fast-ema-sigma-0.1": ("walker-fast", ["noise.sigma=0.1"]),
+    # coloured exploration noise (noise.beta): pink (1) and red (2) instead of white
+    "fast-pink": ("walker-fast", ["noise.beta=1.0"]),
+    "fast-red": ("walker-fast", ["noise.beta=2.0"]),
+    # more one-setting screens on walker-fast (with its moving average), 50k steps
+    "fast-critic-lr-2e-3": ("walker-fast", ["algorithm.critic_lr=2e-3"]),
+    "fast-target-noise-0.1": ("walker-fast", ["algorithm.target_noise=0.1"]),
+    "fast-batch-512": ("walker-fast", ["algorithm.batch_size=512"]),
+    "fast-gamma-0.98": ("walker-fast", ["algorithm.gamma=0.98"]),
+    "fast-ln-utd1.5": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5"]),
+    "fast-utd1.5": ("walker-fast", ["algorithm.updates_per_step=1.5"]),
+    "fast-ln": ("walker-fast", ["algorithm.critic_layer_norm=true"]),
+    "fast-ln-utd1.5-decay-40k": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5",
+                                                 "noise.decay_steps=40000"]),
 }
 # variants trained in two parts: to AT env steps as in VARIANTS, then branched (`td3walker train
 # --resume FIRST --run-dir RUN`) with these settings changed; the first part is not kept

@@ -241,6 +241,8 @@ def cmd_presets(args) -> int:
         if c.noise.schedule != "constant":
             over = f" over the {c.noise.decay_steps:,} steps after learning starts" if c.noise.schedule == "linear" else ""
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}{over}")
+        if c.noise.beta:
+            tricks.append(f"coloured noise (beta {c.noise.beta:g}: power as 1/f^beta)")
         if c.algorithm.critic_layer_norm:
             tricks.append("layer-normed critics")
         if c.algorithm.keep_successes_every > 1:

@@ -82,6 +82,7 @@ class NoiseConfig:
     sigma_final: float = 0.1
     decay_steps: int = 100_000  # linear: steps (after learning starts) to reach sigma_final
     decay_rate: float = 0.999  # exponential: factor applied at the end of every episode
+    beta: float = 0.0  # colour: 0 white (a fresh draw every step, the paper's), 1 pink, 2 red (see noise.py)
 
 
 @dataclass(frozen=True)
@@ -262,6 +263,7 @@ def validate(config: TD3Config) -> None:
     _check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
     _check(noise.decay_steps >= 1, "noise.decay_steps", ">= 1", noise.decay_steps)
+    _check(0.0 <= noise.beta <= 4.0, "noise.beta", "in [0, 4] (0 white, 1 pink, 2 red)", noise.beta)
     _check(0.0 < noise.decay_rate <= 1.0, "noise.decay_rate", "in (0, 1]", noise.decay_rate)
     _check(noise.schedule != "exponential" or noise.sigma_final <= noise.sigma, "noise.sigma_final",
            f"<= noise.sigma ({noise.sigma}) with the exponential schedule, which decays down to it", noise.sigma_final)

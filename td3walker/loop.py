@@ -39,7 +39,7 @@ from td3walker.envs import env_sizes, make_env
 from td3walker.errors import CheckpointError, ConfigError, TD3WalkerError, TrainingDiverged
 from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
 from td3walker.logs import RunLogger
-from td3walker.noise import exploration_sigma
+from td3walker.noise import episode_noise, exploration_sigma
 from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_evaluated_policies,
                               eval_policy_path, evaluated_policy_files, layer_tensors, layers_from_tensors,
                               load_policy_file)
@@ -162,6 +162,7 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
                              f"or empty directory")
     loop = _Loop(config, run_dir, progress, tensorboard)  # env, learner, buffer: before anything is written
     loop.reset_env(seed=config.training.seed)
+    loop.draw_episode_noise()
     with contextlib.ExitStack() as held:
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
@@ -337,6 +338,7 @@ class _Loop:
         # how the current episode began and what it did, so a resumed run can replay it exactly
         self.episode_reset: dict = {}
         self.episode_actions: list[np.ndarray] = []
+        self.episode_noise: np.ndarray | None = None  # noise.beta > 0: this episode's coloured noise, a row per step
         # algorithm.keep_successes_every > 1: an episode's transitions wait on the host until it
         # ends and is kept or dropped; kept ones queue for the buffer, a few chunks' worth per call
         self.keep_every = c.algorithm.keep_successes_every
@@ -353,6 +355,11 @@ class _Loop:
             self.episode_reset = {"rng_state": self.env.unwrapped.np_random.bit_generator.state}
         self.episode_actions = []
         self.obs, _ = self.env.reset(seed=seed)
+
+    def draw_episode_noise(self) -> None:
+        if self.config.noise.beta:
+            steps = self.env.spec.max_episode_steps or 2_000  # longer episodes reuse it from the start
+            self.episode_noise = episode_noise(self.config.noise.beta, steps, self.spec.act_dim, self.rng)
 
     def restore(self, path: Path) -> None:
         """Load learner, buffer and counters, cut the logs back to the checkpoint, and replay the
@@ -391,6 +398,10 @@ class _Loop:
                 self.episode_transitions.append((self.obs, action, reward, next_obs, float(terminated)))
             self.obs = next_obs
             self.episode_actions.append(action)
+        if self.config.noise.beta:  # a branch that turns it on draws it here
+            self.episode_noise = arrays["episode_noise"] if "episode_noise" in arrays else None
+            if self.episode_noise is None:
+                self.draw_episode_noise()
         truncate_logs(self.run_dir, self.env_steps)
         roll_back_policies(self.run_dir, self.env_steps, self.config.training.average_from)
         self.logger = RunLogger(self.run_dir, self.tensorboard)
@@ -413,7 +424,10 @@ class _Loop:
             if self.env_steps < starts:
                 action = self.rng.uniform(self.low, self.high).astype(np.float32)
             else:
-                noise = self.rng.normal(0.0, self.sigma(), self.spec.act_dim) * self.scale
+                if self.episode_noise is None:
+                    noise = self.rng.normal(0.0, self.sigma(), self.spec.act_dim) * self.scale
+                else:
+                    noise = self.episode_noise[self.ep_length % len(self.episode_noise)] * self.sigma() * self.scale
                 action = np.clip(actor(self.obs) + noise, self.low, self.high).astype(np.float32)
                 if not np.isfinite(action).all():  # NaN would reach the physics engine and crash it
                     raise TrainingDiverged(f"training diverged: the actor's action is not finite at env step "
@@ -467,6 +481,7 @@ class _Loop:
         self.ep_return = self.ep_training_return = 0.0
         self.ep_length = 0
         self.reset_env()
+        self.draw_episode_noise()
 
     # -- the loop -------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -685,17 +700,20 @@ class _Loop:
                 "recent_returns": list(self.recent_returns),
                 "wall_seconds": time.perf_counter() - self.wall_start}
 
-    def array_sources(self) -> tuple[Policy, list[np.ndarray], list[tuple], list[dict] | None]:
+    def array_sources(self) -> tuple[Policy, list[np.ndarray], list[tuple], list[dict] | None, np.ndarray | None]:
         """What ``loop_arrays`` is made from, copied as lists of references: cheap enough for
         every chunk, and the arrays are only built when a checkpoint is written."""
-        return self.actor or self.policy(), list(self.episode_actions), list(self.pending), self.ema_layers
+        return (self.actor or self.policy(), list(self.episode_actions), list(self.pending), self.ema_layers,
+                self.episode_noise)
 
     def loop_arrays(self, sources: tuple | None = None) -> dict[str, np.ndarray]:
-        actor, episode_actions, pending, ema_layers = sources or self.array_sources()
+        actor, episode_actions, pending, ema_layers, noise = sources or self.array_sources()
         arrays = layer_tensors(actor.layers)
         if ema_layers is not None:
             arrays.update(layer_tensors(ema_layers, prefix="ema"))
         arrays["episode_actions"] = np.array(episode_actions, np.float32).reshape(-1, self.spec.act_dim)
+        if noise is not None:
+            arrays["episode_noise"] = noise
         if self.keep_every > 1:  # the transitions queued for the buffer
             for name, column in zip(replay_lib.Batch._fields, self.pending_columns(pending)):
                 arrays[f"pending.{name}"] = column

@@ -17,12 +17,12 @@ from td3walker.loop import BRANCH_FIXED
 from td3walker.policy import load_policy_file
 
 
-def config(keep_successes_every=1, fork_model_width=0, obs_history=1, policy_ema_steps=0):
+def config(keep_successes_every=1, fork_model_width=0, obs_history=1, policy_ema_steps=0, noise_beta=0.0):
     return TD3Config.from_dict({
         "env": {"id": "Pendulum-v1", "obs_history": obs_history},
         "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 10_000,
                       "keep_successes_every": keep_successes_every, "fork_model_width": fork_model_width},
-        "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9},
+        "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9, "beta": noise_beta},
         "training": {"total_steps": 5000, "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 0,
                      "chunk_size": 50, "policy_ema_steps": policy_ema_steps},
     })
@@ -57,12 +57,14 @@ def episode_rows(run_dir):
 # keep_successes_every 3: episodes wait on the host before the buffer; fork_model_width 16: FORK's
 # model, its optimiser and the recent returns that set its weight are restored too; obs_history 2:
 # the resumed env's history of the unfinished episode is rebuilt; policy_ema_steps 400: the
-# moving average of the actor is restored and goes on as in the straight run
-@pytest.mark.parametrize("keep_successes_every, fork_model_width, obs_history, policy_ema_steps",
-                         [(1, 0, 1, 0), (3, 0, 2, 0), (1, 16, 1, 0), (1, 0, 1, 400)])
+# moving average of the actor is restored and goes on as in the straight run; noise_beta 1: the
+# unfinished episode's pink noise is restored, not drawn again
+@pytest.mark.parametrize("keep_successes_every, fork_model_width, obs_history, policy_ema_steps, noise_beta",
+                         [(1, 0, 1, 0, 0.0), (3, 0, 2, 0, 0.0), (1, 16, 1, 0, 0.0), (1, 0, 1, 400, 0.0),
+                          (1, 0, 1, 0, 1.0)])
 def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_successes_every, fork_model_width,
-                                                          obs_history, policy_ema_steps):
-    settings = config(keep_successes_every, fork_model_width, obs_history, policy_ema_steps)
+                                                          obs_history, policy_ema_steps, noise_beta):
+    settings = config(keep_successes_every, fork_model_width, obs_history, policy_ema_steps, noise_beta)
     straight = td3walker.train(settings, tmp_path / "straight", tensorboard=False)
     assert not straight.interrupted
 
@@ -96,6 +98,7 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_success
     for a, b in zip(*saved):
         np.testing.assert_array_equal(a["w"], b["w"])
     assert ("loop.ema.0.w" in read_checkpoint(run_dir)[0]) == bool(policy_ema_steps)
+    assert ("loop.episode_noise" in read_checkpoint(run_dir)[0]) == bool(noise_beta)
 
 
 def test_resume_can_extend_the_budget(tmp_path):

@@ -174,6 +174,33 @@ def test_exploration_is_uniform_until_learning_starts_then_follows_the_logged_sc
     assert abs(actions.mean()) < 0.15 and abs(actions.std() - 4 / np.sqrt(12)) < 0.07  # uniform on [-2, 2]
 
 
+def test_coloured_noise_is_drawn_per_episode_and_added_step_by_step(tmp_path, monkeypatch):
+    """noise.beta > 0: one sequence per episode (the real one is tested in test_noise), its row t
+    times sigma added to the actor's action at the episode's step t. A sequence of +-100 that
+    switches sign at a different step in each episode clips every action to the bound it says."""
+    import td3walker.loop as loop_lib
+
+    drawn = []
+
+    def fake_noise(beta, steps, act_dim, rng):
+        assert beta == 1.0 and act_dim == 1
+        rng.normal()  # from the loop's generator, like the real one
+        switch = 20 * (len(drawn) + 1)
+        drawn.append(np.where(np.arange(steps) < switch, 100.0, -100.0)[:, None])
+        return drawn[-1]
+
+    monkeypatch.setattr(loop_lib, "episode_noise", fake_noise)
+    config = pendulum_config(total_steps=1600, eval_every=0).override("noise.beta", 1.0)
+    td3walker.train(config, tmp_path / "run", tensorboard=False)
+    assert len(drawn) == 1600 // 200 + 1  # one per episode, the last one begun at the end
+    from safetensors.numpy import load_file
+    actions = load_file(str(tmp_path / "run" / "checkpoint.safetensors"))["replay.action"][:1600, 0]
+    for episode in range(5, 8):  # learning from step 1000: episodes 6-8 explore with the noise
+        expected = np.where(np.arange(200) < 20 * (episode + 1), 2.0, -2.0)  # Pendulum's bounds
+        np.testing.assert_array_equal(actions[200 * episode:200 * (episode + 1)], expected)
+    assert np.abs(actions[:1000]).max() < 2.0  # uniform random actions before learning starts
+
+
 def test_keep_successes_every_drops_all_but_one_in_n_successes(tmp_path):
     """Pendulum never falls: with keep_successes_every=3 the buffer holds episodes 1, 4, 7, 10
     of ten (200 steps each), in order, and nothing of the others."""
