@@ -45,15 +45,26 @@ every 10k steps):
   exactly as walker-tau-0.05-decay-60k, so the two are compared seed by seed.
 - fast-ema-starts-2k / fast-ema-sigma-0.1: two of the screens again on `walker-fast` as it is now
   (with the moving average).
+- fast-pink / fast-red: `walker-fast` with coloured exploration noise (`noise.beta` 1 or 2).
+- fast-critic-lr-2e-3 / fast-target-noise-0.1 / fast-batch-512 / fast-gamma-0.98 / fast-utd1.5 /
+  fast-ln / fast-ln-utd1.5 / fast-ln-utd1.5-decay-40k / fast-ln-utd1.5-fall-10: `walker-fast`
+  with a critic learning rate of 2e-3, target smoothing noise 0.1, batches of 512, a discount of
+  0.98, 1.5 updates per env step, layer-normed critics, both, or both with the noise decayed by
+  40k or a fall reward of -10: screens (50k steps).
+- walker-fast-eval-5k: `walker-fast` evaluated every 5k env steps instead of 10k (its chunks are
+  cut at every evaluation, so its runs are not those of walker-fast-ema).
 
 `report` prints, per run: env steps, episodes and wall seconds to the first evaluation with
 mean >= 300; best and final evaluation; the share of evaluations >= 300 after the first one
-and the worst evaluation after it (stability: the "reward cliff"); and per variant the median. It plots the evaluation curves overlaid.
+and the worst evaluation after it (stability: the "reward cliff"); and per variant the medians
+(of the steps to 300 over all its runs, an unsolved run counting as the latest; of the rest over
+its solved runs). It plots the evaluation curves overlaid.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
 import statistics
 import subprocess
@@ -129,6 +140,10 @@ VARIANTS = {
     "fast-ln": ("walker-fast", ["algorithm.critic_layer_norm=true"]),
     "fast-ln-utd1.5-decay-40k": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5",
                                                  "noise.decay_steps=40000"]),
+    "fast-ln-utd1.5-fall-10": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5",
+                                               "env.fall_reward=-10.0"]),
+    # walker-fast evaluated every 5k env steps, not 10k (chunks cut at 5k too, so runs differ from walker-fast-ema)
+    "walker-fast-eval-5k": ("walker-fast", ["training.eval_every=5000"]),
 }
 # variants trained in two parts: to AT env steps as in VARIANTS, then branched (`td3walker train
 # --resume FIRST --run-dir RUN`) with these settings changed; the first part is not kept
@@ -167,7 +182,7 @@ def train_command(variant: str, seed: int, steps: int, run_dir: Path) -> list[st
     preset, overrides = VARIANTS[variant]
     cmd = ["td3walker", "train", "--preset", preset, "--seed", str(seed), "--steps", str(steps),
            "--run-dir", str(run_dir), "--quiet"]
-    for item in overrides + ["training.eval_episodes=20", "training.eval_every=10000"]:
+    for item in ["training.eval_episodes=20", "training.eval_every=10000"] + overrides:  # a variant's own win
         cmd += ["--set", item]
     return cmd
 
@@ -246,7 +261,7 @@ def report(out_png: Path, plotted: list[str]) -> None:
         print(f"| {r['run']} | {fmt(r['steps_to_300'])} | {fmt(r['episodes_to_300'])} | {fmt(r['seconds_to_300'])} | "
               f"{r['best']:.1f} | {r['final']:.1f} ({r['final_steps']}) | {fmt(r['stable_share'], '{:.0%}')} | {fmt(r['worst_after'], '{:.1f}')} |")
     print()
-    print("| variant | runs | solved | median steps to 300 | range | median episodes | median wall s | "
+    print("| variant | runs | solved | median steps to 300 (all runs) | range | median episodes | median wall s | "
           "median best | median final | median share >= 300 after first | median worst after first |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for variant in VARIANTS:
@@ -259,7 +274,9 @@ def report(out_png: Path, plotted: list[str]) -> None:
             return statistics.median(values) if values else None
         steps = [r["steps_to_300"] for r in solved]
         span = f"{min(steps)}-{max(steps)}" if steps else "-"
-        print(f"| {variant} | {len(group)} | {len(solved)} | {fmt(med('steps_to_300'))} | {span} | "
+        # over all the runs, an unsolved one counting as later than any: "-" if half are unsolved
+        median_all = statistics.median(steps + [math.inf] * (len(group) - len(solved)))
+        print(f"| {variant} | {len(group)} | {len(solved)} | {fmt(None if math.isinf(median_all) else median_all)} | {span} | "
               f"{fmt(med('episodes_to_300'))} | {fmt(med('seconds_to_300'))} | "
               f"{statistics.median(r['best'] for r in group):.1f} | {statistics.median(r['final'] for r in group):.1f} | "
               f"{fmt(med('stable_share'), '{:.0%}')} | {fmt(med('worst_after'), '{:.1f}')} |")

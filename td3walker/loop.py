@@ -398,9 +398,10 @@ class _Loop:
                 self.episode_transitions.append((self.obs, action, reward, next_obs, float(terminated)))
             self.obs = next_obs
             self.episode_actions.append(action)
-        if self.config.noise.beta:  # a branch that turns it on draws it here
-            self.episode_noise = arrays["episode_noise"] if "episode_noise" in arrays else None
-            if self.episode_noise is None:
+        if self.config.noise.beta:  # the unfinished episode's coloured noise (a branch that turns it on draws one)
+            if "episode_noise" in arrays:
+                self.episode_noise = arrays["episode_noise"]
+            else:
                 self.draw_episode_noise()
         truncate_logs(self.run_dir, self.env_steps)
         roll_back_policies(self.run_dir, self.env_steps, self.config.training.average_from)
