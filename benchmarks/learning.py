@@ -182,7 +182,8 @@ def train_command(variant: str, seed: int, steps: int, run_dir: Path) -> list[st
     preset, overrides = VARIANTS[variant]
     cmd = ["td3walker", "train", "--preset", preset, "--seed", str(seed), "--steps", str(steps),
            "--run-dir", str(run_dir), "--quiet"]
-    for item in ["training.eval_episodes=20", "training.eval_every=10000"] + overrides:  # a variant's own win
+    # the benchmark's evaluation first, so that a variant's own settings (last) win
+    for item in ["training.eval_episodes=20", "training.eval_every=10000"] + overrides:
         cmd += ["--set", item]
     return cmd
 
