@@ -77,6 +77,8 @@ RUNS = ROOT / "runs" / "learning"
 KEPT = ROOT / "benchmarks" / "learning-runs"
 
 WALKER_NOISE = ["noise.schedule=linear", "noise.sigma=0.2", "noise.sigma_final=0.02", "noise.decay_steps=150000"]
+ONLINE_ACTOR = ["training.policy_ema_steps=0"]  # walker-fast as it was before its moving average
+LN_UTD_1_5 = ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5"]
 VARIANTS = {
     "walker": ("walker", []),
     "walker-baseline": ("walker-baseline", []),
@@ -116,12 +118,12 @@ VARIANTS = {
                                              "algorithm.batch_size=128"]),
     # screens on top of walker-fast (as it was when they ran: the online actor evaluated) for the
     # goal of a median first 300 under 40k env steps
-    "fast-starts-2k": ("walker-fast", ["training.policy_ema_steps=0", "algorithm.learning_starts=2000"]),
-    "fast-sigma-0.1": ("walker-fast", ["training.policy_ema_steps=0", "noise.sigma=0.1"]),
-    "fast-delay-1": ("walker-fast", ["training.policy_ema_steps=0", "algorithm.policy_delay=1"]),
-    "fast-tau-0.1": ("walker-fast", ["training.policy_ema_steps=0", "algorithm.tau=0.1"]),
-    "fast-fall-10": ("walker-fast", ["training.policy_ema_steps=0", "env.fall_reward=-10.0"]),
-    "fast-fall-30": ("walker-fast", ["training.policy_ema_steps=0", "env.fall_reward=-30.0"]),
+    "fast-starts-2k": ("walker-fast", ONLINE_ACTOR + ["algorithm.learning_starts=2000"]),
+    "fast-sigma-0.1": ("walker-fast", ONLINE_ACTOR + ["noise.sigma=0.1"]),
+    "fast-delay-1": ("walker-fast", ONLINE_ACTOR + ["algorithm.policy_delay=1"]),
+    "fast-tau-0.1": ("walker-fast", ONLINE_ACTOR + ["algorithm.tau=0.1"]),
+    "fast-fall-10": ("walker-fast", ONLINE_ACTOR + ["env.fall_reward=-10.0"]),
+    "fast-fall-30": ("walker-fast", ONLINE_ACTOR + ["env.fall_reward=-30.0"]),
     # walker-fast evaluating (and saving) the moving average of its actor over ~1,280 env steps
     "walker-fast-ema": ("walker-fast", ["training.policy_ema_steps=1280"]),
     # and the same screens with the moving average (walker-fast as it is now)
@@ -135,13 +137,11 @@ VARIANTS = {
     "fast-target-noise-0.1": ("walker-fast", ["algorithm.target_noise=0.1"]),
     "fast-batch-512": ("walker-fast", ["algorithm.batch_size=512"]),
     "fast-gamma-0.98": ("walker-fast", ["algorithm.gamma=0.98"]),
-    "fast-ln-utd1.5": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5"]),
+    "fast-ln-utd1.5": ("walker-fast", LN_UTD_1_5),
     "fast-utd1.5": ("walker-fast", ["algorithm.updates_per_step=1.5"]),
     "fast-ln": ("walker-fast", ["algorithm.critic_layer_norm=true"]),
-    "fast-ln-utd1.5-decay-40k": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5",
-                                                 "noise.decay_steps=40000"]),
-    "fast-ln-utd1.5-fall-10": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5",
-                                               "env.fall_reward=-10.0"]),
+    "fast-ln-utd1.5-decay-40k": ("walker-fast", LN_UTD_1_5 + ["noise.decay_steps=40000"]),
+    "fast-ln-utd1.5-fall-10": ("walker-fast", LN_UTD_1_5 + ["env.fall_reward=-10.0"]),
     # walker-fast evaluated every 5k env steps, not 10k (chunks cut at 5k too, so runs differ from walker-fast-ema)
     "walker-fast-eval-5k": ("walker-fast", ["training.eval_every=5000"]),
 }
