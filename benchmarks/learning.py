@@ -51,6 +51,8 @@ every 10k steps):
   with a critic learning rate of 2e-3, target smoothing noise 0.1, batches of 512, a discount of
   0.98, 1.5 updates per env step, layer-normed critics, both, or both with the noise decayed by
   40k or a fall reward of -10: screens (50k steps).
+- fast-ln-fall-10: `walker-fast` with layer-normed critics and a fall reward of -10 at one
+  update per env step (fast-ln-utd1.5-fall-10 without its extra half update, for wall time).
 - walker-fast-eval-5k: `walker-fast` evaluated every 5k env steps instead of 10k (its chunks are
   cut at every evaluation, so its runs are not those of walker-fast-ema).
 
@@ -142,6 +144,7 @@ VARIANTS = {
     "fast-ln": ("walker-fast", ["algorithm.critic_layer_norm=true"]),
     "fast-ln-utd1.5-decay-40k": ("walker-fast", LN_UTD_1_5 + ["noise.decay_steps=40000"]),
     "fast-ln-utd1.5-fall-10": ("walker-fast", LN_UTD_1_5 + ["env.fall_reward=-10.0"]),
+    "fast-ln-fall-10": ("walker-fast", ["algorithm.critic_layer_norm=true", "env.fall_reward=-10.0"]),
     # walker-fast evaluated every 5k env steps, not 10k (chunks cut at 5k too, so runs differ from walker-fast-ema)
     "walker-fast-eval-5k": ("walker-fast", ["training.eval_every=5000"]),
 }

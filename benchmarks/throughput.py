@@ -4,6 +4,7 @@
     python benchmarks/throughput.py                     # widths 120, 190, 256
     python benchmarks/throughput.py --widths 120 --steps 3000 --peers sbx
     python benchmarks/throughput.py --widths 256 --batch-sizes 256 128 --peers   # batch sizes, td3walker only
+    python benchmarks/throughput.py --widths 120 --peers --critic-layer-norm     # layer-normed critics, td3walker only
 
 Every learner trains on BipedalWalker-v3 with the same settings: two hidden layers of the
 given width, batch 256 (or each of `--batch-sizes`), one gradient update per env step, policy delay 2, replay size 1M,
@@ -39,7 +40,7 @@ COMMON = dict(gamma=0.99, tau=0.005, lr=1e-3, buffer_size=1_000_000, policy_dela
               target_noise=0.2, target_noise_clip=0.5, exploration_sigma=0.1)
 
 
-def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: int) -> float:
+def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: int, layer_norm: bool = False) -> float:
     import td3walker
     from td3walker import TD3Config
 
@@ -50,7 +51,7 @@ def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: in
                       "actor_lr": c["lr"], "critic_lr": c["lr"], "replay_size": c["buffer_size"],
                       "policy_delay": c["policy_delay"], "target_noise": c["target_noise"],
                       "target_noise_clip": c["target_noise_clip"], "learning_starts": learning_starts,
-                      "updates_per_step": 1.0},
+                      "updates_per_step": 1.0, "critic_layer_norm": layer_norm},
         "noise": {"schedule": "constant", "sigma": c["exploration_sigma"]},
         "training": {"total_steps": learning_starts + steps, "eval_every": 0, "checkpoint_every": 0},
     })
@@ -113,14 +114,15 @@ def env_step_seconds(n: int = 5000) -> float:
     return (time.perf_counter() - start) / n
 
 
-def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 20, chunk: int = 64) -> tuple[float, float]:
+def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 20, chunk: int = 64,
+                             layer_norm: bool = False) -> tuple[float, float]:
     """Seconds per td3walker update (chunks of `chunk` updates) and XLA's FLOP count of one update."""
     import jax
 
     from td3walker import replay as replay_lib
     from td3walker import td3
 
-    spec = td3.TD3Spec(24, 4, (-1.0,) * 4, (1.0,) * 4, width=width, batch_size=batch_size)
+    spec = td3.TD3Spec(24, 4, (-1.0,) * 4, (1.0,) * 4, width=width, batch_size=batch_size, critic_layer_norm=layer_norm)
     state = td3.init(spec, jax.random.PRNGKey(0))
     replay = replay_lib.empty(COMMON["buffer_size"], 24, 4)
     rng = np.random.default_rng(0)
@@ -173,9 +175,14 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=500, help="peers: steps after learning starts left out")
     parser.add_argument("--peers", nargs="*", default=["sb3", "sbx"], choices=["sb3", "sbx"])
+    parser.add_argument("--critic-layer-norm", action="store_true",
+                        help="td3walker with layer-normed critics (algorithm.critic_layer_norm); td3walker alone")
     args = parser.parse_args()
     if min(args.batch_sizes) < 1 or min(args.widths) < 1:
         parser.error("--widths and --batch-sizes must be positive integers")
+    if args.critic_layer_norm and args.peers:
+        parser.error("--critic-layer-norm measures td3walker alone (the peers' TD3 has no layer-normed critics): "
+                     "pass --peers with no name")
     for peer in args.peers:  # fail before any measuring, not halfway through it
         module = {"sb3": "stable_baselines3", "sbx": "sbx"}[peer]
         if importlib.util.find_spec(module) is None:
@@ -187,10 +194,10 @@ def main() -> None:
     big = matmul_rate(2048, 2048, 3)
     for width, batch in itertools.product(args.widths, args.batch_sizes):
         row = {"width": width, "batch": batch}
-        row["td3walker"] = td3walker_speed(width, batch, args.learning_starts, args.steps)
+        row["td3walker"] = td3walker_speed(width, batch, args.learning_starts, args.steps, args.critic_layer_norm)
         for peer in args.peers:
             row[peer] = peer_speed(peer, width, batch, args.learning_starts, args.warmup, args.steps)
-        row["update_ms"], flops = update_seconds_and_flops(width, batch)
+        row["update_ms"], flops = update_seconds_and_flops(width, batch, layer_norm=args.critic_layer_norm)
         row["update_ms"] *= 1e3
         small = matmul_rate(batch, width, 200)
         row["mflop"] = flops / 1e6
@@ -203,6 +210,8 @@ def main() -> None:
     print(f"# Throughput, {datetime.date.today()}, {platform.processor() or platform.machine()}, "
           f"python {platform.python_version()}")
     print(f"command: python benchmarks/throughput.py {' '.join(sys.argv[1:])}".rstrip())
+    if args.critic_layer_norm:
+        print("td3walker with layer-normed critics (algorithm.critic_layer_norm = true)")
     print(f"env step alone: {env_s * 1e6:.0f} us ({1 / env_s:.0f} steps/s); "
           f"large matmul: {big / 1e9:.0f} GFLOP/s; peak RSS of this process {peak_rss_mib:.0f} MiB\n")
     head = ["width", "batch", "td3walker steps/s"] + [f"{p} steps/s" for p in args.peers] + \

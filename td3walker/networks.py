@@ -8,6 +8,8 @@ evaluated with ``jax.vmap``: one batched matmul per layer instead of two.
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 
@@ -27,10 +29,39 @@ def init_mlp(key: jax.Array, sizes: list[int]) -> Params:
     return layers
 
 
+def _row_mean(x: jax.Array) -> jax.Array:
+    """The mean of each row as a matmul with a column of 1/n: on the CPU, XLA runs this
+    several times faster than a reduction over the last axis."""
+    n = x.shape[-1]
+    return x @ jnp.full((n, 1), 1.0 / n, x.dtype)
+
+
+def _layer_norm_forward(x: jax.Array, eps: float):
+    centred = x - _row_mean(x)
+    inv_std = jax.lax.rsqrt(_row_mean(centred * centred) + eps)
+    y = centred * inv_std
+    return y, (y, inv_std)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(1,))
 def layer_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
-    """Each row to zero mean and unit variance over its features (no learned scale or shift)."""
-    mean = x.mean(axis=-1, keepdims=True)
-    return (x - mean) * jax.lax.rsqrt(((x - mean) ** 2).mean(axis=-1, keepdims=True) + eps)
+    """Each row to zero mean and unit variance over its features (no learned scale or shift).
+    Its gradient is written out (custom VJP) so that it takes four row means, not autodiff's
+    chain of reductions: a layer-normed update at width 120 costs ~1.7 ms, not ~2.1
+    (benchmarks/throughput.py --critic-layer-norm)."""
+    return _layer_norm_forward(x, eps)[0]
+
+
+def _layer_norm_fwd(x, eps):
+    return _layer_norm_forward(x, eps)
+
+
+def _layer_norm_bwd(eps, residuals, g):
+    y, inv_std = residuals  # d/dx of (x - mean) / std, applied to g
+    return (inv_std * (g - _row_mean(g) - y * _row_mean(g * y)),)
+
+
+layer_norm.defvjp(_layer_norm_fwd, _layer_norm_bwd)
 
 
 def mlp(params: Params, x: jax.Array, normalise: bool = False) -> jax.Array:

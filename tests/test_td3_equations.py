@@ -301,6 +301,22 @@ def test_layer_normed_critics_in_the_target_the_loss_and_the_actor_loss(state, r
     # critic_update uses them: test_critic_update_is_eqs_1_to_3_on_the_target_networks[True]
 
 
+def test_layer_norm_and_its_written_out_gradient_against_numpy(rng):
+    """networks.layer_norm's value against numpy's, and its custom gradient against float64
+    central differences of numpy's layer norm, on random rows of two scales."""
+    x = (rng.standard_normal((6, 9)) * rng.choice([0.1, 5.0], (6, 1)) + 2.0).astype(np.float32)
+    weights = rng.standard_normal((6, 9))
+    np.testing.assert_allclose(networks.layer_norm(jnp.asarray(x)), np_layer_norm(np.float64(x)), atol=1e-5)
+
+    got = np.asarray(jax.grad(lambda z: (networks.layer_norm(z) * jnp.asarray(weights, jnp.float32)).sum())(x))
+    h, expected = 1e-6, np.zeros_like(weights)
+    for index in np.ndindex(x.shape):
+        step = np.zeros_like(weights)
+        step[index] = h
+        expected[index] = ((np_layer_norm(np.float64(x) + step) - np_layer_norm(np.float64(x) - step)) * weights).sum() / (2 * h)
+    np.testing.assert_allclose(got, expected, rtol=1e-3, atol=1e-4)
+
+
 def apart(tree, rng, size=0.1):
     """``tree`` with random noise added: target networks that differ from the online ones."""
     return jax.tree.map(lambda x: x + size * jnp.asarray(rng.standard_normal(x.shape), jnp.float32), tree)
