@@ -53,6 +53,8 @@ every 10k steps):
   40k or a fall reward of -10: screens (50k steps).
 - fast-ln-fall-10: `walker-fast` with layer-normed critics and a fall reward of -10 at one
   update per env step (fast-ln-utd1.5-fall-10 without its extra half update, for wall time).
+- fast-ln-utd1.5-fall-10-vjp: fast-ln-utd1.5-fall-10 again after the layer norm's gradient was
+  written out (commit 2b289a8; the same function to float rounding, so every run takes another course).
 - walker-fast-eval-5k: `walker-fast` evaluated every 5k env steps instead of 10k (its chunks are
   cut at every evaluation, so its runs are not those of walker-fast-ema).
 
@@ -145,6 +147,9 @@ VARIANTS = {
     "fast-ln-utd1.5-decay-40k": ("walker-fast", LN_UTD_1_5 + ["noise.decay_steps=40000"]),
     "fast-ln-utd1.5-fall-10": ("walker-fast", LN_UTD_1_5 + ["env.fall_reward=-10.0"]),
     "fast-ln-fall-10": ("walker-fast", ["algorithm.critic_layer_norm=true", "env.fall_reward=-10.0"]),
+    # the same settings as fast-ln-utd1.5-fall-10, trained after 2b289a8 (the layer norm's written-out
+    # gradient): equal to float rounding, so other runs
+    "fast-ln-utd1.5-fall-10-vjp": ("walker-fast", LN_UTD_1_5 + ["env.fall_reward=-10.0"]),
     # walker-fast evaluated every 5k env steps, not 10k (chunks cut at 5k too, so runs differ from walker-fast-ema)
     "walker-fast-eval-5k": ("walker-fast", ["training.eval_every=5000"]),
 }

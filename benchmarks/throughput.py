@@ -5,6 +5,7 @@
     python benchmarks/throughput.py --widths 120 --steps 3000 --peers sbx
     python benchmarks/throughput.py --widths 256 --batch-sizes 256 128 --peers   # batch sizes, td3walker only
     python benchmarks/throughput.py --widths 120 --peers --critic-layer-norm     # layer-normed critics, td3walker only
+    python benchmarks/throughput.py --widths 120 --learner-threads 1             # JAX on one thread (and sbx's too)
 
 Every learner trains on BipedalWalker-v3 with the same settings: two hidden layers of the
 given width, batch 256 (or each of `--batch-sizes`), one gradient update per env step, policy delay 2, replay size 1M,
@@ -40,7 +41,8 @@ COMMON = dict(gamma=0.99, tau=0.005, lr=1e-3, buffer_size=1_000_000, policy_dela
               target_noise=0.2, target_noise_clip=0.5, exploration_sigma=0.1)
 
 
-def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: int, layer_norm: bool = False) -> float:
+def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: int, layer_norm: bool = False,
+                    learner_threads: int = 0) -> float:
     import td3walker
     from td3walker import TD3Config
 
@@ -53,7 +55,8 @@ def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: in
                       "target_noise_clip": c["target_noise_clip"], "learning_starts": learning_starts,
                       "updates_per_step": 1.0, "critic_layer_norm": layer_norm},
         "noise": {"schedule": "constant", "sigma": c["exploration_sigma"]},
-        "training": {"total_steps": learning_starts + steps, "eval_every": 0, "checkpoint_every": 0},
+        "training": {"total_steps": learning_starts + steps, "eval_every": 0, "checkpoint_every": 0,
+                     "learner_threads": learner_threads},
     })
     with tempfile.TemporaryDirectory() as tmp:
         result = td3walker.train(config, Path(tmp) / "run", tensorboard=False)
@@ -177,9 +180,14 @@ def main() -> None:
     parser.add_argument("--peers", nargs="*", default=["sb3", "sbx"], choices=["sb3", "sbx"])
     parser.add_argument("--critic-layer-norm", action="store_true",
                         help="td3walker with layer-normed critics (algorithm.critic_layer_norm); td3walker alone")
+    parser.add_argument("--learner-threads", type=int, default=0,
+                        help="threads of JAX's CPU backend for the whole process, so for td3walker and sbx alike "
+                             "(training.learner_threads; default 0: one per core)")
     args = parser.parse_args()
     if min(args.batch_sizes) < 1 or min(args.widths) < 1:
         parser.error("--widths and --batch-sizes must be positive integers")
+    if args.learner_threads < 0:
+        parser.error("--learner-threads must be >= 0 (0: one per core)")
     if args.critic_layer_norm and args.peers:
         parser.error("--critic-layer-norm measures td3walker alone (the peers' TD3 has no layer-normed critics): "
                      "pass --peers with no name")
@@ -189,12 +197,16 @@ def main() -> None:
             parser.error(f"--peers {peer} needs {module}: pip install -e '.[bench]', or pass --peers with no name "
                          "to measure td3walker alone")
 
+    from td3walker import threads
+
+    threads.start_backend(args.learner_threads)  # before any measuring starts JAX
     rows = []
     env_s = env_step_seconds()
     big = matmul_rate(2048, 2048, 3)
     for width, batch in itertools.product(args.widths, args.batch_sizes):
         row = {"width": width, "batch": batch}
-        row["td3walker"] = td3walker_speed(width, batch, args.learning_starts, args.steps, args.critic_layer_norm)
+        row["td3walker"] = td3walker_speed(width, batch, args.learning_starts, args.steps, args.critic_layer_norm,
+                                           args.learner_threads)
         for peer in args.peers:
             row[peer] = peer_speed(peer, width, batch, args.learning_starts, args.warmup, args.steps)
         row["update_ms"], flops = update_seconds_and_flops(width, batch, layer_norm=args.critic_layer_norm)
@@ -212,6 +224,8 @@ def main() -> None:
     print(f"command: python benchmarks/throughput.py {' '.join(sys.argv[1:])}".rstrip())
     if args.critic_layer_norm:
         print("td3walker with layer-normed critics (algorithm.critic_layer_norm = true)")
+    if args.learner_threads:
+        print(f"JAX's CPU backend on {args.learner_threads} thread(s) (training.learner_threads), for sbx too")
     print(f"env step alone: {env_s * 1e6:.0f} us ({1 / env_s:.0f} steps/s); "
           f"large matmul: {big / 1e9:.0f} GFLOP/s; peak RSS of this process {peak_rss_mib:.0f} MiB\n")
     head = ["width", "batch", "td3walker steps/s"] + [f"{p} steps/s" for p in args.peers] + \

@@ -32,7 +32,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from td3walker import checkpoint, td3
+from td3walker import checkpoint, td3, threads
 from td3walker import replay as replay_lib
 from td3walker.config import TD3Config
 from td3walker.envs import env_sizes, make_env
@@ -302,6 +302,7 @@ class _Loop:
     def __init__(self, config: TD3Config, run_dir: Path, progress: bool, tensorboard: bool):
         self.config, self.run_dir = config, run_dir
         c, t = config, config.training
+        threads.start_backend(t.learner_threads)  # before anything here uses JAX
         self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, reward_scale=c.env.reward_scale,
                             terminal_on_fall_only=c.env.terminal_on_fall_only, obs_history=c.env.obs_history)
         obs_dim, act_dim, self.low, self.high = env_sizes(self.env)

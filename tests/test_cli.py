@@ -73,6 +73,7 @@ def test_presets_lists_each(capsys):
     (["train", "--set", "algorithm.tau=abc"], "'algorithm.tau' must be a number"),
     (["train", "--set", "algorithm.gamma=2"], "'algorithm.gamma' must be in [0, 1]"),
     (["train", "--set", "algorithm.critic_layer_norm=1"], "'algorithm.critic_layer_norm' must be true or false"),
+    (["train", "--set", "training.learner_threads=-1"], "'training.learner_threads' must be >= 0"),
     (["train", "--config", "/no/such.toml"], "config file not found"),
     (["train", "--set", "env.id=NoSuchEnv-v0", "--steps", "10", "--run-dir", "TMP/bad"],
      "unknown or unusable env id 'NoSuchEnv-v0'"),
