@@ -30,8 +30,8 @@ def init_mlp(key: jax.Array, sizes: list[int]) -> Params:
 
 
 def _row_mean(x: jax.Array) -> jax.Array:
-    """The mean of each row as a matmul with a column of 1/n: on the CPU, XLA runs this
-    several times faster than a reduction over the last axis."""
+    """The mean of each row, as a matmul with a column of 1/n: on the CPU, XLA runs it
+    faster than a reduction over the last axis."""
     n = x.shape[-1]
     return x @ jnp.full((n, 1), 1.0 / n, x.dtype)
 
@@ -47,8 +47,8 @@ def _layer_norm_forward(x: jax.Array, eps: float):
 def layer_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
     """Each row to zero mean and unit variance over its features (no learned scale or shift).
     Its gradient is written out (custom VJP) so that it takes four row means, not autodiff's
-    chain of reductions: a layer-normed update at width 120 costs ~1.7 ms, not ~2.1
-    (benchmarks/throughput.py --critic-layer-norm)."""
+    chain of reductions: a layer-normed update at width 120 took 1.50-1.54 ms with it, 1.73-1.79
+    with autodiff, 1.29 without the norm (benchmarks/RESULTS.md, "A cheaper layer norm")."""
     return _layer_norm_forward(x, eps)[0]
 
 

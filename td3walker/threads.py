@@ -4,9 +4,9 @@ JAX sizes its CPU thread pool from the cores the process may run on when its bac
 starts, and offers no other control (jax-ml/jax#1539). So the backend is started with the
 process pinned to ``n`` of its cores, and the pinning is undone right away: the pool keeps
 ``n`` threads, while the env and the evaluations still run on every core. At width 120 one
-thread updates ~15-25% faster than two on this project's 2-core machine (the work of an
-update is too small to share), and leaves the other core to the env; from width 190 two are
-faster (benchmarks/RESULTS.md, "One learner thread").
+thread trained 13-22% more env steps per second than two on this project's 2-core machine
+(an update that small is not worth sharing, and the env keeps the other core); at width 256
+two were faster (benchmarks/RESULTS.md, "A cheaper layer norm and one learner thread").
 """
 
 from __future__ import annotations
@@ -31,7 +31,11 @@ def start_backend(threads: int) -> None:
     core). Warns, and changes nothing, when the backend is already running in this process
     (unless started here with as many threads, e.g. by an earlier run)."""
     global _started_with
-    if threads <= 0 or threads == _started_with or not hasattr(os, "sched_setaffinity"):
+    if threads <= 0 or threads == _started_with:
+        return
+    if not hasattr(os, "sched_setaffinity"):
+        warnings.warn(f"{SETTING} = {threads} has no effect on this system (no CPU affinity to set): JAX uses its "
+                      f"own thread count", RuntimeWarning, stacklevel=3)
         return
     if backend_started():
         warnings.warn(f"{SETTING} = {threads} has no effect: JAX already started its CPU backend in this process "
