@@ -52,16 +52,12 @@ def layer_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
     return _layer_norm_forward(x, eps)[0]
 
 
-def _layer_norm_fwd(x, eps):
-    return _layer_norm_forward(x, eps)
-
-
 def _layer_norm_bwd(eps, residuals, g):
     y, inv_std = residuals  # d/dx of (x - mean) / std, applied to g
     return (inv_std * (g - _row_mean(g) - y * _row_mean(g * y)),)
 
 
-layer_norm.defvjp(_layer_norm_fwd, _layer_norm_bwd)
+layer_norm.defvjp(_layer_norm_forward, _layer_norm_bwd)
 
 
 def mlp(params: Params, x: jax.Array, normalise: bool = False) -> jax.Array:
