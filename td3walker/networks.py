@@ -47,8 +47,8 @@ def _layer_norm_forward(x: jax.Array, eps: float):
 def layer_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
     """Each row to zero mean and unit variance over its features (no learned scale or shift).
     Its gradient is written out (custom VJP) so that it takes four row means, not autodiff's
-    chain of reductions: a layer-normed update at width 120 took 1.50-1.54 ms with it, 1.73-1.79
-    with autodiff, 1.29 without the norm (benchmarks/RESULTS.md, "A cheaper layer norm")."""
+    chain of reductions: a layer-normed update at width 120 took 1.49 ms with it, 1.70 with
+    autodiff, 1.31 without the norm (benchmarks/RESULTS.md, "A cheaper layer norm")."""
     return _layer_norm_forward(x, eps)[0]
 
 
