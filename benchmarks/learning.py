@@ -55,6 +55,8 @@ every 10k steps):
   update per env step (fast-ln-utd1.5-fall-10 without its extra half update, for wall time).
 - fast-ln-utd1.5-fall-10-vjp: fast-ln-utd1.5-fall-10 again after the layer norm's gradient was
   written out (commit 2b289a8; the same function to float rounding, so every run takes another course).
+- fast-ln-b128-utd3-fall-10: fast-ln-utd1.5-fall-10 with twice the updates per env step on
+  batches of 128 (not 256): more gradient steps for about the same update time per env step.
 - walker-fast-eval-5k: `walker-fast` evaluated every 5k env steps instead of 10k (its chunks are
   cut at every evaluation, so its runs are not those of walker-fast-ema).
 
@@ -150,6 +152,10 @@ VARIANTS = {
     # the same settings as fast-ln-utd1.5-fall-10, trained after 2b289a8 (the layer norm's written-out
     # gradient): equal to float rounding, so other runs
     "fast-ln-utd1.5-fall-10-vjp": ("walker-fast", LN_UTD_1_5 + ["env.fall_reward=-10.0"]),
+    # twice the candidate's updates per env step on half its batch: more gradient steps for about
+    # the same update time per env step (1.54 ms per update at batch 256 with layer norm, 0.86 at 128)
+    "fast-ln-b128-utd3-fall-10": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=3",
+                                                  "algorithm.batch_size=128", "env.fall_reward=-10.0"]),
     # walker-fast evaluated every 5k env steps, not 10k (chunks cut at 5k too, so runs differ from walker-fast-ema)
     "walker-fast-eval-5k": ("walker-fast", ["training.eval_every=5000"]),
 }

@@ -32,7 +32,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from td3walker import checkpoint, td3, threads
+from td3walker import checkpoint, compile_cache, td3, threads
 from td3walker import replay as replay_lib
 from td3walker.config import TD3Config
 from td3walker.envs import env_sizes, make_env
@@ -303,6 +303,7 @@ class _Loop:
         self.config, self.run_dir = config, run_dir
         c, t = config, config.training
         threads.start_backend(t.learner_threads)  # before anything here uses JAX
+        compile_cache.enable()  # before the first compile
         self.env = make_env(c.env.id, fall_reward=c.env.fall_reward, reward_scale=c.env.reward_scale,
                             terminal_on_fall_only=c.env.terminal_on_fall_only, obs_history=c.env.obs_history)
         obs_dim, act_dim, self.low, self.high = env_sizes(self.env)
