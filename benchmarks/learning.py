@@ -57,6 +57,9 @@ every 10k steps):
   written out (commit 2b289a8; the same function to float rounding, so every run takes another course).
 - fast-ln-b128-utd3-fall-10: fast-ln-utd1.5-fall-10 with twice the updates per env step on
   batches of 128 (not 256): more gradient steps for about the same update time per env step.
+- fast-ln-utd1.5-fall-10-snap / fast-ln-b128-utd3-fall-10-snap: those two again, keeping a
+  snapshot of the policy every 2,500 env steps (`training.snapshot_every`, which leaves training
+  as it is), for `benchmarks/snapshots.py` to find the first 300 on a 2.5k grid.
 - walker-fast-eval-5k: `walker-fast` evaluated every 5k env steps instead of 10k (its chunks are
   cut at every evaluation, so its runs are not those of walker-fast-ema).
 
@@ -85,6 +88,8 @@ KEPT = ROOT / "benchmarks" / "learning-runs"
 WALKER_NOISE = ["noise.schedule=linear", "noise.sigma=0.2", "noise.sigma_final=0.02", "noise.decay_steps=150000"]
 ONLINE_ACTOR = ["training.policy_ema_steps=0"]  # walker-fast as it was before its moving average
 LN_UTD_1_5 = ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=1.5"]
+LN_B128_UTD_3 = ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=3", "algorithm.batch_size=128"]
+SNAPSHOTS_2_5K = "training.snapshot_every=2500"
 VARIANTS = {
     "walker": ("walker", []),
     "walker-baseline": ("walker-baseline", []),
@@ -154,8 +159,11 @@ VARIANTS = {
     "fast-ln-utd1.5-fall-10-vjp": ("walker-fast", LN_UTD_1_5 + ["env.fall_reward=-10.0"]),
     # twice the candidate's updates per env step on half its batch: more gradient steps for about
     # the same update time per env step (1.54 ms per update at batch 256 with layer norm, 0.86 at 128)
-    "fast-ln-b128-utd3-fall-10": ("walker-fast", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=3",
-                                                  "algorithm.batch_size=128", "env.fall_reward=-10.0"]),
+    "fast-ln-b128-utd3-fall-10": ("walker-fast", LN_B128_UTD_3 + ["env.fall_reward=-10.0"]),
+    # the same runs as fast-ln-utd1.5-fall-10-vjp and fast-ln-b128-utd3-fall-10 (snapshots leave
+    # training as it is), keeping a snapshot every 2,500 env steps for benchmarks/snapshots.py
+    "fast-ln-utd1.5-fall-10-snap": ("walker-fast", LN_UTD_1_5 + ["env.fall_reward=-10.0", SNAPSHOTS_2_5K]),
+    "fast-ln-b128-utd3-fall-10-snap": ("walker-fast", LN_B128_UTD_3 + ["env.fall_reward=-10.0", SNAPSHOTS_2_5K]),
     # walker-fast evaluated every 5k env steps, not 10k (chunks cut at 5k too, so runs differ from walker-fast-ema)
     "walker-fast-eval-5k": ("walker-fast", ["training.eval_every=5000"]),
 }
@@ -225,7 +233,7 @@ def finished_steps(run_dir: Path) -> int:
 def keep(run_dir: Path) -> None:
     dest = KEPT / run_dir.name
     dest.mkdir(parents=True, exist_ok=True)
-    for name in ("config.toml", "episodes.csv", "evaluations.csv"):
+    for name in ("config.toml", "episodes.csv", "evaluations.csv", "snapshot-evaluations.csv"):
         if (run_dir / name).exists():
             shutil.copy2(run_dir / name, dest / name)
 

@@ -5,7 +5,7 @@
     python benchmarks/throughput.py --widths 120 --steps 3000 --peers sbx
     python benchmarks/throughput.py --widths 256 --batch-sizes 256 128 --peers   # batch sizes, td3walker only
     python benchmarks/throughput.py --widths 120 --peers --critic-layer-norm     # layer-normed critics, td3walker only
-    python benchmarks/throughput.py --widths 120 --learner-threads 1             # JAX on one thread (and sbx's too)
+    python benchmarks/throughput.py --widths 120 --learner-threads 1             # JAX on one thread (sbx's too), torch too (SB3)
 
 Every learner trains on BipedalWalker-v3 with the same settings: two hidden layers of the
 given width, batch 256 (or each of `--batch-sizes`), one gradient update per env step, policy delay 2, replay size 1M,
@@ -63,14 +63,18 @@ def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: in
     return result.learning_steps_per_second
 
 
-def peer_speed(library: str, width: int, batch_size: int, learning_starts: int, warmup: int, steps: int) -> float:
+def peer_speed(library: str, width: int, batch_size: int, learning_starts: int, warmup: int, steps: int,
+               learner_threads: int = 0) -> float:
     import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.noise import NormalActionNoise
 
     if library == "sb3":
+        import torch
         from stable_baselines3 import TD3
         extra = {"device": "cpu"}
+        if learner_threads:  # torch's intra-op threads, as many as JAX's (default: one per core)
+            torch.set_num_threads(learner_threads)
     else:
         from sbx import TD3
         extra = {}
@@ -181,8 +185,8 @@ def main() -> None:
     parser.add_argument("--critic-layer-norm", action="store_true",
                         help="td3walker with layer-normed critics (algorithm.critic_layer_norm); td3walker alone")
     parser.add_argument("--learner-threads", type=int, default=0,
-                        help="threads of JAX's CPU backend for the whole process, so for td3walker and sbx alike "
-                             "(training.learner_threads; default 0: one per core)")
+                        help="threads of JAX's CPU backend for the whole process, so for td3walker and sbx alike, "
+                             "and torch's for SB3 (training.learner_threads; default 0: one per core)")
     args = parser.parse_args()
     if min(args.batch_sizes) < 1 or min(args.widths) < 1:
         parser.error("--widths and --batch-sizes must be positive integers")
@@ -208,7 +212,8 @@ def main() -> None:
         row["td3walker"] = td3walker_speed(width, batch, args.learning_starts, args.steps, args.critic_layer_norm,
                                            args.learner_threads)
         for peer in args.peers:
-            row[peer] = peer_speed(peer, width, batch, args.learning_starts, args.warmup, args.steps)
+            row[peer] = peer_speed(peer, width, batch, args.learning_starts, args.warmup, args.steps,
+                                   args.learner_threads)
         row["update_ms"], flops = update_seconds_and_flops(width, batch, layer_norm=args.critic_layer_norm)
         row["update_ms"] *= 1e3
         small = matmul_rate(batch, width, 200)
@@ -225,7 +230,8 @@ def main() -> None:
     if args.critic_layer_norm:
         print("td3walker with layer-normed critics (algorithm.critic_layer_norm = true)")
     if args.learner_threads:
-        print(f"JAX's CPU backend on {args.learner_threads} thread(s) (training.learner_threads), for sbx too")
+        print(f"JAX's CPU backend on {args.learner_threads} thread(s) (training.learner_threads), for sbx too; "
+              f"torch on as many for SB3")
     print(f"env step alone: {env_s * 1e6:.0f} us ({1 / env_s:.0f} steps/s); "
           f"large matmul: {big / 1e9:.0f} GFLOP/s; peak RSS of this process {peak_rss_mib:.0f} MiB\n")
     head = ["width", "batch", "td3walker steps/s"] + [f"{p} steps/s" for p in args.peers] + \

@@ -98,6 +98,10 @@ class TrainingConfig:
     # actor's weights over about this many env steps (not in the paper; the exploring actor
     # stays the online one, so training is unchanged). 0: the online actor, as in TD3.
     policy_ema_steps: int = 0
+    # env steps; > 0: the policy an evaluation would take is also saved, unevaluated, as
+    # snapshots/step-N.safetensors at the first chunk end at or past every multiple of this (training
+    # is unchanged; an evaluation cuts a chunk, so a finer eval_every would change the run)
+    snapshot_every: int = 0
     # threads of JAX's CPU backend, where the learner computes (0: JAX's choice, one per core;
     # see threads.py). Takes effect when td3walker starts JAX (a run at width 120 was bit for bit
     # the same with 1 and 2 threads).
@@ -282,6 +286,7 @@ def validate(config: TD3Config) -> None:
            "0 when training.eval_every is 0 (it averages the evaluated policies; set "
            "training.average_from = 0 too)", tr.average_from)
     _check(tr.policy_ema_steps >= 0, "training.policy_ema_steps", ">= 0 (0: the online actor)", tr.policy_ema_steps)
+    _check(tr.snapshot_every >= 0, "training.snapshot_every", ">= 0 (0: no snapshots)", tr.snapshot_every)
     _check(tr.learner_threads >= 0, "training.learner_threads", ">= 0 (0: one per core, JAX's choice)", tr.learner_threads)
     for section in fields(config):  # no setting is meant to be infinite or NaN
         table = getattr(config, section.name)

@@ -15,6 +15,11 @@ from td3walker.errors import PolicyFileError, TD3WalkerError
 EVAL_SEED_OFFSET = 1_000_000
 
 
+def training_eval_seed(training_seed: int) -> int:
+    """The seed of the first episode of every evaluation in a run trained with ``training_seed``."""
+    return EVAL_SEED_OFFSET + 1000 * training_seed
+
+
 @dataclass(frozen=True)
 class EvalResult:
     env_id: str

@@ -37,12 +37,12 @@ from td3walker import replay as replay_lib
 from td3walker.config import TD3Config
 from td3walker.envs import env_sizes, make_env
 from td3walker.errors import CheckpointError, ConfigError, TD3WalkerError, TrainingDiverged
-from td3walker.evaluate import EVAL_SEED_OFFSET, EvalResult, run_episodes
+from td3walker.evaluate import EvalResult, run_episodes, training_eval_seed
 from td3walker.logs import RunLogger
 from td3walker.noise import episode_noise, exploration_sigma
 from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, Policy, average_evaluated_policies,
-                              eval_policy_path, evaluated_policy_files, layer_tensors, layers_from_tensors,
-                              load_policy_file)
+                              SNAPSHOTS, eval_policy_path, evaluated_policy_files, layer_tensors, layers_from_tensors,
+                              load_policy_file, snapshot_files, snapshot_path)
 
 CONFIG_NAME = "config.toml"
 BRANCH_NAME = "branch.json"  # in a branched run: where it came from and what changed
@@ -529,6 +529,9 @@ class _Loop:
                         self.start_evaluation()
                     if t.checkpoint_every and self.env_steps // t.checkpoint_every > before // t.checkpoint_every:
                         self.save_checkpoint()
+                    if t.snapshot_every and self.env_steps // t.snapshot_every > before // t.snapshot_every:
+                        self.output_policy().save(snapshot_path(self.run_dir, self.env_steps),
+                                                  wall_seconds=time.perf_counter() - self.wall_start)
                     if self.learning_start is not None:
                         self.paused_seconds += time.perf_counter() - paused
                     bar.update(n)
@@ -619,7 +622,7 @@ class _Loop:
         t = self.config.training
         policy = self.output_policy()
         def evaluate() -> tuple[EvalResult, float]:  # in the eval thread: numpy and the env only
-            result = run_episodes(policy, self.config.env.id, t.eval_episodes, EVAL_SEED_OFFSET + 1000 * t.seed,
+            result = run_episodes(policy, self.config.env.id, t.eval_episodes, training_eval_seed(t.seed),
                                   policy=policy)
             return result, time.perf_counter() - self.wall_start
 
@@ -781,8 +784,13 @@ def truncate_logs(run_dir: Path, env_steps: int) -> None:
 
 
 def roll_back_policies(run_dir: Path, env_steps: int, average_from: int) -> None:
-    """Drop the evaluated policies written after the checkpoint, as ``truncate_logs`` drops
-    the log rows, and put back the best and average policies the checkpoint knew."""
+    """Drop the evaluated policies (and snapshots) written after the checkpoint, as
+    ``truncate_logs`` drops the log rows, and put back the best and average policies the
+    checkpoint knew."""
+    if (run_dir / SNAPSHOTS).is_dir():
+        for step, path in snapshot_files(run_dir).items():
+            if step > env_steps:
+                path.unlink()
     if not (run_dir / EVAL_POLICIES).is_dir():
         return
     kept = {}

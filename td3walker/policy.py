@@ -22,6 +22,7 @@ POLICY_NAME = "policy.safetensors"  # a run directory's final policy
 BEST_NAME = "best.safetensors"  # and its best by evaluation
 AVERAGE_NAME = "average.safetensors"  # and, if asked for, the average of its evaluated policies
 EVAL_POLICIES = "eval-policies"  # and every evaluated policy, as eval-policies/step-N.safetensors
+SNAPSHOTS = "snapshots"  # with training.snapshot_every: unevaluated policies, snapshots/step-N.safetensors
 METADATA_KEY = "td3walker"
 
 
@@ -197,11 +198,27 @@ def eval_policy_path(run_dir: str | Path, step: int) -> Path:
     return Path(run_dir) / EVAL_POLICIES / f"step-{step}.safetensors"
 
 
+def snapshot_path(run_dir: str | Path, step: int) -> Path:
+    """Where a run with training.snapshot_every keeps the policy it had at env step ``step``."""
+    return Path(run_dir) / SNAPSHOTS / f"step-{step}.safetensors"
+
+
 def evaluated_policy_files(run_dir: str | Path) -> dict[int, Path]:
     """The policies a run evaluated during training, by env step: RUN_DIR/eval-policies/step-N.safetensors."""
-    folder = Path(run_dir) / EVAL_POLICIES
-    if not folder.is_dir():
+    if not (Path(run_dir) / EVAL_POLICIES).is_dir():
         raise PolicyFileError(f"{run_dir} has no {EVAL_POLICIES}/ folder (is it a run directory that evaluated?)")
+    return step_files(Path(run_dir) / EVAL_POLICIES)
+
+
+def snapshot_files(run_dir: str | Path) -> dict[int, Path]:
+    """A run's snapshots (training.snapshot_every), by env step: RUN_DIR/snapshots/step-N.safetensors."""
+    if not (Path(run_dir) / SNAPSHOTS).is_dir():
+        raise PolicyFileError(f"{run_dir} has no {SNAPSHOTS}/ folder (was it trained with training.snapshot_every?)")
+    return step_files(Path(run_dir) / SNAPSHOTS)
+
+
+def step_files(folder: Path) -> dict[int, Path]:
+    """FOLDER/step-N.safetensors by N, in order."""
     files = {}
     for path in folder.glob("step-*.safetensors"):
         step = path.name[len("step-"):-len(".safetensors")]

@@ -194,3 +194,31 @@ def test_learning_trains_a_branched_variant_in_two_parts(tmp_path, monkeypatch):
     assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == [f"{variant}-seed3"]
     assert (tmp_path / "kept" / f"{variant}-seed3" / "evaluations.csv").read_text().endswith(f"{2 * at},2\n")
     assert learning.train_one(variant, 3, 2 * at).endswith("kept") and len(commands) == 2
+
+
+def test_snapshots_plays_each_snapshot_on_the_episodes_of_the_runs_own_evaluations(tmp_path):
+    import td3walker
+    from td3walker.logs import read_csv
+
+    config = td3walker.TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"},
+        "algorithm": {"hidden_width": 16, "learning_starts": 300, "batch_size": 32},
+        "training": {"total_steps": 1000, "eval_every": 500, "eval_episodes": 2, "checkpoint_every": 0,
+                     "snapshot_every": 250, "seed": 3},
+    })
+    td3walker.train(config, tmp_path / "run", tensorboard=False)
+    script = [sys.executable, str(BENCHMARKS / "snapshots.py"), str(tmp_path / "run"), "--jobs", "1"]
+    out = subprocess.run(script + ["--to", "600"], capture_output=True, text=True, check=True).stdout
+    rows = {int(row["env_steps"]): row for row in read_csv(tmp_path / "run" / "snapshot-evaluations.csv")}
+    assert list(rows) == [256, 500]  # chunks of 64 from 0, cut at the evaluation at 500
+    own = {int(row["env_steps"]): row for row in read_csv(tmp_path / "run" / "evaluations.csv")}
+    assert rows[500]["mean"] == pytest.approx(own[500]["mean"], rel=1e-5)  # the same policy on the same episodes (CSV: 6 digits)
+    assert rows[500]["episodes"] == 2 and rows[256]["run_seconds"] < rows[500]["run_seconds"]
+    assert "| run | none | none | - | 2 (256-500) |" in out
+    # a second call plays only what it has not played yet; Pendulum never reaches 300
+    out = subprocess.run(script, capture_output=True, text=True, check=True).stdout
+    assert list(int(row["env_steps"]) for row in read_csv(tmp_path / "run" / "snapshot-evaluations.csv")) == \
+        [256, 500, 756, 1000]
+    assert "median over 1 runs of the sooner of the two: - env steps (0 of 1 under 40k)" in out
+    bad = subprocess.run(script[:2] + [str(tmp_path)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "config.toml" in bad.stderr

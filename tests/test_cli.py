@@ -84,6 +84,7 @@ def test_presets_lists_each(capsys):
      "'training.average_from' must be 0 when training.eval_every is 0"),
     (["train", "--seed", "x"], "--seed: expected an integer >= 0"),
     (["train", "--set", "training.policy_ema_steps=-1"], "'training.policy_ema_steps' must be >= 0"),
+    (["train", "--set", "training.snapshot_every=-1"], "'training.snapshot_every' must be >= 0"),
     (["train", "--set", "noise.beta=5"], "'noise.beta' must be in [0, 4]"),
     (["train", "--seed", str(2**64)], "'training.seed' must be in [0, 2**32)"),
     (["train", "--set", "algorithm.updates_per_step=inf"], "'algorithm.updates_per_step' must be a finite number"),

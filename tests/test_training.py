@@ -261,3 +261,37 @@ def test_obs_history_trains_and_ships_a_policy_that_plays_with_it(tmp_path):
     assert td3walker.evaluate(policy, episodes=1, seed=5).episodes == 1
     evaluations = read_csv(tmp_path / "run" / "evaluations.csv")
     assert len(evaluations) == 1
+
+
+def test_snapshot_every_saves_what_an_evaluation_would_take_and_leaves_the_training_as_it_was(tmp_path):
+    from safetensors.numpy import load_file
+
+    from td3walker.policy import snapshot_files
+
+    config = pendulum_config(total_steps=2000, eval_every=1000, eval_episodes=1, policy_ema_steps=200)
+    config = config.override("algorithm.learning_starts", 300)
+    td3walker.train(config, tmp_path / "plain", tensorboard=False)
+    td3walker.train(config.override("training.snapshot_every", 250), tmp_path / "snap", tensorboard=False)
+    plain, snap = (load_file(tmp_path / run / "checkpoint.safetensors") for run in ("plain", "snap"))
+    assert plain.keys() == snap.keys() and all((plain[k] == snap[k]).all() for k in plain)
+    assert [row["mean"] for row in read_csv(tmp_path / "snap" / "evaluations.csv")] == \
+        [row["mean"] for row in read_csv(tmp_path / "plain" / "evaluations.csv")]
+    # chunks of 64 env steps, cut at each evaluation; a snapshot at the first chunk end at or past each 250
+    ends, step = [], 0
+    while step < 2000:
+        step += min(64, 2000 - step, 1000 - step % 1000)
+        ends.append(step)
+    expected = sorted({min(end for end in ends if end >= m) for m in range(250, 2001, 250)})
+    snapshots = snapshot_files(tmp_path / "snap")
+    assert list(snapshots) == expected and 1000 in expected and 2000 in expected
+    for step in (1000, 2000):  # where an evaluation was: the policy it evaluated (the actor's moving average)
+        evaluated = td3walker.load_policy(tmp_path / "snap" / "eval-policies" / f"step-{step}.safetensors")
+        snapshot = td3walker.load_policy(snapshots[step])
+        assert snapshot.metadata["steps_trained"] == step
+        for a, b in zip(evaluated.layers, snapshot.layers):
+            np.testing.assert_array_equal(a["w"], b["w"])
+    # a snapshot written after the checkpoint (as a killed run leaves) is dropped when the run resumes
+    stale = tmp_path / "snap" / "snapshots" / "step-2001.safetensors"
+    stale.write_bytes(snapshots[2000].read_bytes())
+    td3walker.resume(tmp_path / "snap", total_steps=2500, tensorboard=False)
+    assert list(snapshot_files(tmp_path / "snap"))[-3:] == [2000, 2256, 2500]  # 2001 gone; chunks on from 2000
