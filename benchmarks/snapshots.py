@@ -10,8 +10,10 @@ each snapshot up to --to (default: the run's first own evaluation >= 300, or its
 episodes of the run's own evaluations (the same seeds, its `eval_episodes`), keeps the
 results in RUN_DIR/snapshot-evaluations.csv (a snapshot evaluated before is not played
 again), and prints per run the first own evaluation >= 300 and the first snapshot >= 300,
-with the run's clock at that snapshot plus the seconds its evaluation took here; then the
-median over the runs of the sooner of the two (a run with neither counting as later than any).
+with the run's clock at that snapshot plus the seconds its evaluation took here (when its
+score would have been known, had training stopped there to evaluate it) and how many of the
+later snapshots scored >= 300 too; then the median over the runs of the sooner of the two (a
+run with neither counting as later than any).
 """
 
 from __future__ import annotations
@@ -89,8 +91,8 @@ def main() -> None:
                 writer.writerows(done[step] for step in sorted(done))
 
     print(f"| run | first own evaluation >= {SOLVED:.0f} | first snapshot >= {SOLVED:.0f} (mean, falls) | "
-          "run's clock + evaluation s | snapshots evaluated |")
-    print("|---|---|---|---|---|")
+          f"run's clock + evaluation s | later snapshots >= {SOLVED:.0f} | snapshots evaluated |")
+    print("|---|---|---|---|---|---|")
     soonest = []
     for run_dir, _, own, done, _, last in runs:
         rows = [row for step, row in done.items() if step <= last]
@@ -98,13 +100,15 @@ def main() -> None:
         steps = [int(r["env_steps"]) for r in (solved_own, solved_snap) if r]
         soonest.append(min(steps) if steps else math.inf)
         own_cell = f"{int(solved_own['env_steps'])} ({solved_own['mean']:.1f})" if solved_own else "none"
-        snap_cell, clock = "none", "-"
+        snap_cell, clock, held = "none", "-", "-"
         if solved_snap:
             snap_cell = f"{int(solved_snap['env_steps'])} ({solved_snap['mean']:.1f}, {solved_snap['fall_rate']:.0%})"
             clock = f"{solved_snap['run_seconds'] + solved_snap['eval_seconds']:.1f}"
+            later = [row["mean"] >= SOLVED for row in rows if row["env_steps"] > solved_snap["env_steps"]]
+            held = f"{sum(later)} of {len(later)}" if later else "-"
         evaluated = [int(row["env_steps"]) for row in rows]
         span = f"{min(evaluated)}-{max(evaluated)}" if rows else "-"
-        print(f"| {run_dir.name} | {own_cell} | {snap_cell} | {clock} | {len(rows)} ({span}) |")
+        print(f"| {run_dir.name} | {own_cell} | {snap_cell} | {clock} | {held} | {len(rows)} ({span}) |")
     median = statistics.median(soonest)
     print(f"\nmedian over {len(runs)} runs of the sooner of the two: {'-' if math.isinf(median) else f'{median:.0f}'} "
           f"env steps ({sum(s < 40_000 for s in soonest)} of {len(runs)} under 40k)")

@@ -214,7 +214,7 @@ def test_snapshots_plays_each_snapshot_on_the_episodes_of_the_runs_own_evaluatio
     own = {int(row["env_steps"]): row for row in read_csv(tmp_path / "run" / "evaluations.csv")}
     assert rows[500]["mean"] == pytest.approx(own[500]["mean"], rel=1e-5)  # the same policy on the same episodes (CSV: 6 digits)
     assert rows[500]["episodes"] == 2 and rows[256]["run_seconds"] < rows[500]["run_seconds"]
-    assert "| run | none | none | - | 2 (256-500) |" in out
+    assert "| run | none | none | - | - | 2 (256-500) |" in out
     # a second call plays only what it has not played yet; Pendulum never reaches 300
     out = subprocess.run(script, capture_output=True, text=True, check=True).stdout
     assert list(int(row["env_steps"]) for row in read_csv(tmp_path / "run" / "snapshot-evaluations.csv")) == \
