@@ -1,8 +1,9 @@
 """A disk cache of the compiled learner, so that a run does not wait for XLA to compile it again.
 
 Compiling the jitted learner (``td3.make_learn``) takes seconds on this project's 2-core machine,
-and the run waits for it at its first chunk: with the layer-normed critics, ~6 s alone and
-~35 s beside two trainings (benchmarks/RESULTS.md, "A compile cache"). JAX's persistent
+and the run waits for it at its first chunk: with layer-normed critics about 7 s alone and 35 s
+beside two trainings (benchmarks/RESULTS.md, "SB3 on one torch thread too, and a compile
+cache"). JAX's persistent
 compilation cache writes the compiled program to disk; a later run with the same networks and
 settings (same program, same JAX) loads it instead, and computes the same numbers bit for bit.
 
