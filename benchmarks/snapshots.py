@@ -9,8 +9,8 @@ them (an evaluation cuts a chunk, so a finer `eval_every` would change the run).
 each snapshot up to --to (default: the run's first own evaluation >= 300, or its last) on the
 episodes of the run's own evaluations (the same seeds, its `eval_episodes`), keeps the
 results in RUN_DIR/snapshot-evaluations.csv (a snapshot evaluated before is not played
-again), and prints per run the first own evaluation >= 300 and the first snapshot >= 300,
-with the run's clock at that snapshot plus the seconds its evaluation took here (when its
+again), and prints per run the first own evaluation >= 300 and the first snapshot >= 300
+(with the training episodes ended by then), with the run's clock at that snapshot plus the seconds its evaluation took here (when its
 score would have been known, had training stopped there to evaluate it) and how many of the
 later snapshots scored >= 300 too; then the median over the runs of the sooner of the two (a
 run with neither counting as later than any).
@@ -90,7 +90,7 @@ def main() -> None:
                 writer.writeheader()
                 writer.writerows(done[step] for step in sorted(done))
 
-    print(f"| run | first own evaluation >= {SOLVED:.0f} | first snapshot >= {SOLVED:.0f} (mean, falls) | "
+    print(f"| run | first own evaluation >= {SOLVED:.0f} | first snapshot >= {SOLVED:.0f} (mean, falls, episodes) | "
           f"run's clock + evaluation s | later snapshots >= {SOLVED:.0f} | snapshots evaluated |")
     print("|---|---|---|---|---|---|")
     soonest = []
@@ -102,7 +102,9 @@ def main() -> None:
         own_cell = f"{int(solved_own['env_steps'])} ({solved_own['mean']:.1f})" if solved_own else "none"
         snap_cell, clock, held = "none", "-", "-"
         if solved_snap:
-            snap_cell = f"{int(solved_snap['env_steps'])} ({solved_snap['mean']:.1f}, {solved_snap['fall_rate']:.0%})"
+            step = solved_snap["env_steps"]
+            episodes = sum(row["env_steps"] <= step for row in read_csv(run_dir / "episodes.csv"))  # ended by then
+            snap_cell = f"{int(step)} ({solved_snap['mean']:.1f}, {solved_snap['fall_rate']:.0%}, {episodes})"
             clock = f"{solved_snap['run_seconds'] + solved_snap['eval_seconds']:.1f}"
             later = [row["mean"] >= SOLVED for row in rows if row["env_steps"] > solved_snap["env_steps"]]
             held = f"{sum(later)} of {len(later)}" if later else "-"
