@@ -64,6 +64,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
+    if args.to is not None and args.to < 1:
+        parser.error("--to must be a positive number of env steps")
     runs = []
     for run_dir in args.run_dirs:
         try:
