@@ -2,18 +2,18 @@
 
     python benchmarks/snapshots.py runs/learning/VARIANT-seed0 runs/learning/VARIANT-seed1 ... [--to 40000]
 
-A run trained with `training.snapshot_every = N` keeps the policy an evaluation would take
-(the actor, or its moving average) at the first chunk end at or past every multiple of N,
-as snapshots/step-K.safetensors, with the run's clock then; it trains exactly as without
-them (an evaluation cuts a chunk, so a finer `eval_every` would change the run). This plays
-each snapshot up to --to (default: the run's first own evaluation >= 300, or its last) on the
-episodes of the run's own evaluations (the same seeds, its `eval_episodes`), keeps the
-results in RUN_DIR/snapshot-evaluations.csv (a snapshot evaluated before is not played
-again), and prints per run the first own evaluation >= 300 and the first snapshot >= 300
-(with the training episodes ended by then), with the run's clock at that snapshot plus the seconds its evaluation took here (when its
-score would have been known, had training stopped there to evaluate it) and how many of the
-later snapshots scored >= 300 too; then the median over the runs of the sooner of the two (a
-run with neither counting as later than any).
+A run trained with `training.snapshot_every = N` keeps the policy an evaluation would take (the
+actor, or its moving average) at the first chunk end at or past every multiple of N, as
+snapshots/step-K.safetensors, with the run's clock then; it trains exactly as without them (an
+evaluation cuts a chunk, so a finer `eval_every` would change the run). This plays each
+snapshot up to --to (default: the run's first own evaluation >= 300, or its last) on the
+episodes of the run's own evaluations (the same seeds, its `eval_episodes`), keeps the results
+in RUN_DIR/snapshot-evaluations.csv (a snapshot evaluated before is not played again), and
+prints per run the first own evaluation >= 300 and the first snapshot >= 300 (with the training
+episodes ended by then), with the run's clock at that snapshot plus the seconds its evaluation
+took here (when its score would have been known, had training stopped there to evaluate it) and
+how many of the later snapshots scored >= 300 too; then the median over the runs of the sooner
+of the two (a run with neither counting as later than any).
 """
 
 from __future__ import annotations

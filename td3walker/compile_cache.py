@@ -1,11 +1,11 @@
 """A disk cache of the compiled learner, so that a run does not wait for XLA to compile it again.
 
-Compiling the jitted learner (``td3.make_learn``) takes seconds on this project's 2-core machine,
-and the run waits for it at its first chunk: with layer-normed critics about 7 s alone and 35 s
-beside two trainings (benchmarks/RESULTS.md, "SB3 on one torch thread too, and a compile
-cache"). JAX's persistent
-compilation cache writes the compiled program to disk; a later run with the same networks and
-settings (same program, same JAX) loads it instead, and computes the same numbers bit for bit.
+Compiling the jitted learner (``td3.make_learn``) takes seconds on this project's 2-core
+machine, and the run waits for it at its first chunk: with layer-normed critics about 7 s alone
+and 35 s beside two trainings (benchmarks/RESULTS.md, "SB3 on one torch thread too, and a
+compile cache"). JAX's persistent compilation cache writes the compiled program to disk; a
+later run with the same networks and settings (same program, same JAX) loads it instead, and
+computes the same numbers bit for bit.
 
 Where it is kept: ``$TD3WALKER_COMPILE_CACHE`` if set (``off`` turns it off), else
 ``$XDG_CACHE_HOME/td3walker/xla`` or ``~/.cache/td3walker/xla``. A directory that JAX itself was
