@@ -6,7 +6,7 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from td3walker.config import TD3Config
+from td3walker.config import DEFAULT_PRESET, TD3Config
 from td3walker.errors import PolicyFileError
 from td3walker.evaluate import EvalResult, evaluate_policy
 from td3walker.policy import BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies, load_policy_file
@@ -23,7 +23,7 @@ def train(config: TD3Config | None = None, run_dir: str | Path | None = None, pr
     """Train on ``config`` (default: the ``walker`` preset)."""
     from td3walker.loop import train as train_loop
 
-    return train_loop(config or TD3Config.preset("walker"), run_dir, progress, tensorboard)
+    return train_loop(config or TD3Config.preset(DEFAULT_PRESET), run_dir, progress, tensorboard)
 
 
 def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool = False,

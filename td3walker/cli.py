@@ -12,6 +12,9 @@ from td3walker.errors import TD3WalkerError
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 DEMO_ENV = "BipedalWalker-v3"  # what `td3walker demo` plays when told nothing
+# the flag that gives each argument of the Python API, to name it in an error
+FLAGS = {"run_dir": "--run-dir", "resume": "--resume", "total_steps": "--steps", "episodes": "--episodes",
+         "from_step": "--from-step", "to_step": "--to-step", "out": "--out", "env_id": "--env", "seed": "--seed"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -104,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_train(args) -> int:
     from td3walker.api import branch, resume, train
-    from td3walker.config import TD3Config, parse_override
+    from td3walker.config import DEFAULT_PRESET, TD3Config, parse_override
 
     if args.resume:
         # a run keeps its preset and seed; a branch (--run-dir NEW_DIR) may change the rest
@@ -125,7 +128,7 @@ def cmd_train(args) -> int:
             raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(branchable)}, "
                                  f"or add --run-dir NEW_DIR to branch it with these settings")
         return _report(resume(args.resume, args.steps, progress=not args.quiet))
-    config = TD3Config.preset(args.preset or "walker")
+    config = TD3Config.preset(args.preset or DEFAULT_PRESET)
     if args.config:
         config = TD3Config.from_toml(args.config, base=config)
     for text in args.overrides:
@@ -220,7 +223,7 @@ def cmd_average(args) -> int:
 
 
 def cmd_presets(args) -> int:
-    from td3walker.config import AlgorithmConfig, TD3Config, preset_names
+    from td3walker.config import DEFAULT_PRESET, AlgorithmConfig, TD3Config, preset_names
 
     print(f"{'preset':<18}{'env':<28}{'width':>6}  improvements")
     for name in preset_names():
@@ -228,30 +231,24 @@ def cmd_presets(args) -> int:
         tricks = []
         if c.env.fall_reward != -100.0:
             tricks.append(f"fall reward {c.env.fall_reward:g}")
-        if c.env.reward_scale != 1.0:
-            tricks.append(f"other rewards x{c.env.reward_scale:g}")
         if c.env.terminal_on_fall_only:
             tricks.append("terminal on fall only")
         if c.algorithm.gamma != AlgorithmConfig.gamma:  # the reference TD3's discount
             tricks.append(f"discount {c.algorithm.gamma:g}")
         if c.algorithm.tau != AlgorithmConfig.tau:
             tricks.append(f"target rate {c.algorithm.tau:g}")
-        if c.env.obs_history > 1:
-            tricks.append(f"sees the last {c.env.obs_history} observations")
         if c.noise.schedule != "constant":
             over = f" over the {c.noise.decay_steps:,} steps after learning starts" if c.noise.schedule == "linear" else ""
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}{over}")
-        if c.noise.beta:
-            tricks.append(f"coloured noise (beta {c.noise.beta:g}: power as 1/f^beta)")
         if c.algorithm.critic_layer_norm:
             tricks.append("layer-normed critics")
-        if c.algorithm.keep_successes_every > 1:
-            tricks.append(f"stores 1 in {c.algorithm.keep_successes_every} episodes that do not fall")
         if c.training.average_from:
             tricks.append(f"weight average of the policies from {c.training.average_from:,} steps")
         if c.training.policy_ema_steps:
             tricks.append(f"moving average of the actor over {c.training.policy_ema_steps:,} steps")
-        print(f"{name:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
+        shown = f"{name} *" if name == DEFAULT_PRESET else name
+        print(f"{shown:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
+    print(f"* the default (`td3walker train` with no --preset)")
     return 0
 
 
@@ -264,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except TD3WalkerError as exc:
-        print(f"td3walker: error: {exc}", file=sys.stderr)
+        print(f"td3walker: error: {exc.render(FLAGS)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("td3walker: interrupted", file=sys.stderr)

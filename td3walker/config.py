@@ -22,6 +22,18 @@ from td3walker.errors import ConfigError
 
 GYMNASIUM_FALL_REWARD = -100.0
 NOISE_SCHEDULES = ("constant", "linear", "exponential")
+DEFAULT_PRESET = "walker"  # what `td3walker train` trains when told nothing
+# Switches measured no better on these tasks and removed, with the value that meant "off":
+# a file that sets one to it still loads, any other value is refused (results: docs/tried.md).
+REMOVED_KEYS = {
+    "env.reward_scale": 1.0,
+    "env.obs_history": 1,
+    "algorithm.keep_successes_every": 1,
+    "algorithm.fork_model_width": 0,
+    "algorithm.fork_fade_return": 300.0,
+    "algorithm.n_step": 1,
+    "noise.beta": 0.0,
+}
 
 
 @dataclass(frozen=True)
@@ -29,14 +41,8 @@ class EnvConfig:
     id: str = "BipedalWalker-v3"
     # Reward a fall earns in training; gymnasium gives -100 (the paper uses -1).
     fall_reward: float = GYMNASIUM_FALL_REWARD
-    # Every other step's reward is multiplied by this in training (beyond the paper).
-    reward_scale: float = 1.0
     # Only a fall is terminal; reaching the goal or the time limit bootstraps.
     terminal_on_fall_only: bool = False
-    # The policy and critics see the last N observations, concatenated oldest first (1: the
-    # observation alone, as in the paper). Beyond the paper: the hardcore walker's lidar looks
-    # ahead only, so a stump or pit it is standing on has left its view.
-    obs_history: int = 1
 
 
 @dataclass(frozen=True)
@@ -54,23 +60,9 @@ class AlgorithmConfig:
     replay_size: int = 1_000_000
     learning_starts: int = 10_000
     updates_per_step: float = 1.0
-    # Store every episode that ends in a fall and one in N of the others (1: store all).
-    # Published hardcore solvers (TD3-FORK) keep failures over successes 5:1.
-    keep_successes_every: int = 1
-    # > 0: FORK (Wei & Ying 2021, as TD3-FORK's hardcore solver): a learned one-step dynamics
-    # model (two hidden layers of this width), and the actor also ascends Q1 at the states it
-    # predicts one and two steps ahead (0: off, plain TD3).
-    fork_model_width: int = 0
-    # FORK's weight of those terms: 1 - (mean true return of the last 100 episodes) / this,
-    # clipped to [0, 1], so it fades out as the walker nears this score.
-    fork_fade_return: float = 300.0
     # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
-    # Not in the paper: n-step targets, the discounted sum of up to N rewards of the episode
-    # and gamma^N on the bootstrap (fewer at an episode's end; 1: eq. (2) as it is). As in D4PG,
-    # DrQ-v2 and TD-MPC.
-    n_step: int = 1
 
 
 @dataclass(frozen=True)
@@ -82,7 +74,6 @@ class NoiseConfig:
     sigma_final: float = 0.1
     decay_steps: int = 100_000  # linear: steps (after learning starts) to reach sigma_final
     decay_rate: float = 0.999  # exponential: factor applied at the end of every episode
-    beta: float = 0.0  # colour: 0 white (a fresh draw every step, the paper's), 1 pink, 2 red (see noise.py)
 
 
 @dataclass(frozen=True)
@@ -140,6 +131,9 @@ class TD3Config:
             updates = {}
             known = {f.name: f for f in fields(current)}
             for key, value in table.items():
+                if f"{name}.{key}" in REMOVED_KEYS:
+                    _check_removed(f"{name}.{key}", value, source)
+                    continue
                 if key not in known:
                     raise ConfigError(
                         f"{source}: unknown key '{name}.{key}' (known: {', '.join(known)})"
@@ -231,6 +225,14 @@ def _coerce(key: str, value: Any, type_name: Any, source: str) -> Any:
     raise AssertionError(f"unhandled config type {type_name}")
 
 
+def _check_removed(key: str, value: Any, source: str) -> None:
+    """A removed switch is accepted at its old default (files written before it went), else refused."""
+    default = REMOVED_KEYS[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != default:
+        raise ConfigError(f"{source}: '{key}' was removed from td3walker (measured no better; see docs/tried.md): "
+                          f"drop it, or set it to {default!r}, got {value!r}")
+
+
 def _article(type_name: str) -> str:
     return {"int": "an integer", "float": "a number", "bool": "true or false"}.get(type_name, type_name)
 
@@ -244,8 +246,6 @@ def validate(config: TD3Config) -> None:
     """Check every range; raise ConfigError naming the first key that is out of it."""
     env, alg, noise, tr = config.env, config.algorithm, config.noise, config.training
     _check(bool(env.id), "env.id", "a gymnasium env id", env.id)
-    _check(0 < env.reward_scale < math.inf, "env.reward_scale", "a positive finite number", env.reward_scale)
-    _check(env.obs_history >= 1, "env.obs_history", ">= 1 (1: the observation alone)", env.obs_history)
     _check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
     _check(0.0 < alg.tau <= 1.0, "algorithm.tau", "in (0, 1]", alg.tau)
     _check(alg.actor_lr > 0, "algorithm.actor_lr", "positive", alg.actor_lr)
@@ -259,19 +259,10 @@ def validate(config: TD3Config) -> None:
     _check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
     _check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
     _check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
-    _check(alg.keep_successes_every >= 1, "algorithm.keep_successes_every", ">= 1 (1 stores every episode)",
-           alg.keep_successes_every)
-    _check(alg.fork_model_width >= 0, "algorithm.fork_model_width", ">= 0 (0: no FORK)", alg.fork_model_width)
-    _check(alg.fork_fade_return > 0 and math.isfinite(alg.fork_fade_return), "algorithm.fork_fade_return",
-           "a positive number", alg.fork_fade_return)
-    _check(alg.n_step >= 1, "algorithm.n_step", ">= 1 (1: one-step targets, as in the paper)", alg.n_step)
-    _check(alg.n_step == 1 or alg.fork_model_width == 0, "algorithm.n_step",
-           "1 with FORK (algorithm.fork_model_width > 0), whose model learns one-step transitions", alg.n_step)
     _check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     _check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
     _check(noise.decay_steps >= 1, "noise.decay_steps", ">= 1", noise.decay_steps)
-    _check(0.0 <= noise.beta <= 4.0, "noise.beta", "in [0, 4] (0 white, 1 pink, 2 red)", noise.beta)
     _check(0.0 < noise.decay_rate <= 1.0, "noise.decay_rate", "in (0, 1]", noise.decay_rate)
     _check(noise.schedule != "exponential" or noise.sigma_final <= noise.sigma, "noise.sigma_final",
            f"<= noise.sigma ({noise.sigma}) with the exponential schedule, which decays down to it", noise.sigma_final)

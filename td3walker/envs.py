@@ -4,15 +4,9 @@ Every env td3walker builds is wrapped in ``EpisodeOutcome``, which reports on ea
 ``info["fell"]``, ``info["reached_goal"]`` and ``info["true_reward"]`` (gymnasium's own
 reward, before any training wrapper changed it). The training wrappers sit on top:
 
-- ``TrainingReward``: the -100 a fall earns becomes ``fall_reward`` (the paper: -1), and every
-  other step's reward is multiplied by ``reward_scale`` (beyond the paper; TD3-FORK's hardcore
-  solver uses 5, with a fall reward of -5).
+- ``TrainingReward``: the -100 a fall earns becomes ``fall_reward`` (the paper: -1).
 - ``TerminalOnFallOnly``: only a fall is terminal; reaching the goal ends the episode
   as truncated, so the TD target bootstraps as it does at the time limit.
-
-With ``obs_history`` N > 1, the observation is the last N observations concatenated, oldest
-first (gymnasium's ``FrameStackObservation``; the first one of an episode fills the history).
-This one is part of the policy, not of training: a policy trained with it is evaluated with it.
 
 Every BipedalWalker env is also wrapped in ``FreshWorldEachEpisode``: each reset builds a new
 Box2D world, so an episode depends on its seed and actions only, not on the episodes played
@@ -27,7 +21,6 @@ import Box2D
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_GRASS, TERRAIN_LENGTH, TERRAIN_STEP, BipedalWalker
-from gymnasium.wrappers import FlattenObservation, FrameStackObservation
 
 from td3walker.config import GYMNASIUM_FALL_REWARD
 from td3walker.errors import EnvError
@@ -78,16 +71,15 @@ class EpisodeOutcome(gym.Wrapper):
 
 
 class TrainingReward(gym.Wrapper):
-    """A falling step earns ``fall_reward``; every other step's reward is multiplied by ``scale``."""
+    """A falling step earns ``fall_reward`` instead of gymnasium's -100."""
 
-    def __init__(self, env: gym.Env, fall_reward: float, scale: float):
+    def __init__(self, env: gym.Env, fall_reward: float):
         super().__init__(env)
-        self.fall_reward, self.scale = float(fall_reward), float(scale)
+        self.fall_reward = float(fall_reward)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        reward = self.fall_reward if info["fell"] else reward * self.scale
-        return obs, reward, terminated, truncated, info
+        return obs, self.fall_reward if info["fell"] else reward, terminated, truncated, info
 
 
 class TerminalOnFallOnly(gym.Wrapper):
@@ -100,8 +92,8 @@ class TerminalOnFallOnly(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_scale: float = 1.0,
-             terminal_on_fall_only: bool = False, obs_history: int = 1, render_mode: str | None = None) -> gym.Env:
+def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, terminal_on_fall_only: bool = False,
+             render_mode: str | None = None) -> gym.Env:
     """Build a gymnasium env; with the defaults it is the unmodified task (true reward)."""
     try:
         env = gym.make(env_id, render_mode=render_mode)
@@ -111,20 +103,17 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, reward_
             or len(env.observation_space.shape) != 1:
         env.close()
         raise EnvError(f"env '{env_id}' needs continuous (Box) actions and flat Box observations for TD3")
-    modified = fall_reward != GYMNASIUM_FALL_REWARD or reward_scale != 1.0 or terminal_on_fall_only
+    modified = fall_reward != GYMNASIUM_FALL_REWARD or terminal_on_fall_only
     if modified and not is_bipedal_walker(env):
         env.close()
-        raise EnvError("env.fall_reward, env.reward_scale and env.terminal_on_fall_only apply to BipedalWalker "
-                       f"only, not '{env_id}'")
+        raise EnvError(f"env.fall_reward and env.terminal_on_fall_only apply to BipedalWalker only, not '{env_id}'")
     if is_bipedal_walker(env):
         env = FreshWorldEachEpisode(env)
     env = EpisodeOutcome(env)
-    if fall_reward != GYMNASIUM_FALL_REWARD or reward_scale != 1.0:
-        env = TrainingReward(env, fall_reward, reward_scale)
+    if fall_reward != GYMNASIUM_FALL_REWARD:
+        env = TrainingReward(env, fall_reward)
     if terminal_on_fall_only:
         env = TerminalOnFallOnly(env)
-    if obs_history > 1:
-        env = FlattenObservation(FrameStackObservation(env, obs_history, padding_type="reset"))
     return env
 
 

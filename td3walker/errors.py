@@ -1,8 +1,28 @@
-"""Errors a user can cause. The CLI prints them as one line and exits with code 2."""
+"""Errors a user can cause. The CLI prints them as one line and exits with code 2.
+
+A message may name the argument that was wrong through the ``ARG`` placeholder: Python
+shows the argument's own name (``run_dir``), the command line its flag (``--run-dir``).
+"""
+
+ARG = "\x00arg\x00"  # the argument the error is about, named as the caller gave it
+ARG_RESUME = "\x00resume\x00"  # the argument that continues a run: resume() in Python, --resume on the command line
 
 
 class TD3WalkerError(Exception):
     """Base class: bad input from the user, never a bug in td3walker."""
+
+    def __init__(self, message: str, argument: str | None = None):
+        super().__init__(message)
+        self.message, self.argument = message, argument
+
+    def render(self, names: dict[str, str] | None = None) -> str:
+        """The message with its argument named as ``names`` says (default: the Python names)."""
+        names = names or {}
+        argument = names.get(self.argument, self.argument or "")
+        return self.message.replace(ARG, argument).replace(ARG_RESUME, names.get("resume", "td3walker.resume()"))
+
+    def __str__(self) -> str:
+        return self.render()
 
 
 class ConfigError(TD3WalkerError):

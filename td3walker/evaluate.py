@@ -78,11 +78,9 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, episodes:
                  on_frame: Callable[[int, object], None] | None = None, policy=None,
                  on_episode_end: Callable[[int, object], None] | None = None) -> EvalResult:
     """Play ``episodes`` episodes, episode i reset with seed ``seed + i``; sum the true reward.
-    With ``policy`` (a ``Policy``), its sizes are checked against the env and the env gives it
-    the observation history it was trained with. ``on_episode_end(i, env)`` is called when
+    With ``policy`` (a ``Policy``), its sizes are checked against the env. ``on_episode_end(i, env)`` is called when
     episode i has ended, before the next reset, to read the env's final state."""
-    history = policy.obs_history if policy is not None else 1
-    env = make_env(env_id, obs_history=history, render_mode="rgb_array" if on_frame else None)
+    env = make_env(env_id, render_mode="rgb_array" if on_frame else None)
     try:
         if policy is not None:
             check_policy_fits(policy, env, env_id)

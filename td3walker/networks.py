@@ -30,8 +30,8 @@ def init_mlp(key: jax.Array, sizes: list[int]) -> Params:
 
 
 def _row_mean(x: jax.Array) -> jax.Array:
-    """The mean of each row, as a matmul with a column of 1/n: on the CPU, XLA runs it
-    faster than a reduction over the last axis."""
+    """The mean of each row, as a matmul with a column of 1/n (on the CPU, XLA runs it faster
+    than a reduction over the last axis)."""
     n = x.shape[-1]
     return x @ jnp.full((n, 1), 1.0 / n, x.dtype)
 
@@ -46,9 +46,8 @@ def _layer_norm_forward(x: jax.Array, eps: float):
 @partial(jax.custom_vjp, nondiff_argnums=(1,))
 def layer_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
     """Each row to zero mean and unit variance over its features (no learned scale or shift).
-    Its gradient is written out (custom VJP) so that it takes four row means, not autodiff's
-    chain of reductions: a layer-normed update at width 120 took 1.49 ms with it, 1.70 with
-    autodiff, 1.31 without the norm (benchmarks/RESULTS.md, "A cheaper layer norm")."""
+    Its gradient is written out (custom VJP) as four row means, faster than autodiff's chain
+    of reductions (docs/benchmarks.md)."""
     return _layer_norm_forward(x, eps)[0]
 
 
@@ -74,11 +73,6 @@ def actor_sizes(obs_dim: int, act_dim: int, width: int, depth: int) -> list[int]
 
 def critic_sizes(obs_dim: int, act_dim: int, width: int, depth: int) -> list[int]:
     return [obs_dim + act_dim] + [width] * depth + [1]
-
-
-def model_sizes(obs_dim: int, act_dim: int, width: int) -> list[int]:
-    """FORK's dynamics model: (s, a) -> s', two hidden layers."""
-    return [obs_dim + act_dim, width, width, obs_dim]
 
 
 def init_actor(key, obs_dim, act_dim, width, depth) -> Params:

@@ -55,19 +55,10 @@ class Policy:
     def env_id(self) -> str | None:
         return self.metadata.get("env_id")
 
-    @property
-    def obs_history(self) -> int:
-        """How many observations, concatenated oldest first, the policy takes: its env is
-        ``make_env(env_id, obs_history=policy.obs_history)``."""
-        return int(self.metadata.get("obs_history", 1))
-
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, np.float32)
         if x.shape[-1:] != (self.obs_dim,) or x.ndim not in (1, 2):
-            history = (f" (the last {self.obs_history} observations concatenated: build the env with "
-                       f"td3walker.envs.make_env(env_id, obs_history={self.obs_history}))") if self.obs_history > 1 else ""
-            raise ValueError(f"expected an observation of shape ({self.obs_dim},) or (n, {self.obs_dim}){history}, "
-                             f"got {x.shape}")
+            raise ValueError(f"expected an observation of shape ({self.obs_dim},) or (n, {self.obs_dim}), got {x.shape}")
         for layer in self.layers[:-1]:
             x = np.maximum(x @ layer["w"] + layer["b"], 0.0)
         last = self.layers[-1]
@@ -161,9 +152,9 @@ def _check_shapes(path: Path, policy: Policy, meta: dict[str, Any]) -> None:
         if layer["w"].shape != expected_w or layer["b"].shape != expected_b:
             raise PolicyFileError(f"{path}: layer {i} has shapes {layer['w'].shape}/{layer['b'].shape}, "
                                   f"metadata says {expected_w}/{expected_b}")
-    history = meta.get("obs_history", 1)
-    if isinstance(history, bool) or not isinstance(history, int) or history < 1 or policy.obs_dim % history:
-        raise PolicyFileError(f"{path}: obs_history {history!r} does not divide the observation size {policy.obs_dim}")
+    if meta.get("obs_history", 1) != 1:  # a removed switch; files written before carry 1
+        raise PolicyFileError(f"{path}: trained with env.obs_history = {meta['obs_history']!r}, which td3walker "
+                              f"no longer has (policies of the observation alone, 1, still load)")
     if policy.action_low.shape != (policy.act_dim,) or policy.action_high.shape != (policy.act_dim,):
         raise PolicyFileError(f"{path}: action bounds do not match the action size {policy.act_dim}")
 

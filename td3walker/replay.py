@@ -67,32 +67,6 @@ def gather(replay: Replay, index: jax.Array) -> Batch:
                  replay.next_obs[index], replay.terminal[index])
 
 
-def gather_n_step(replay: Replay, index: jax.Array, n: int, gamma: float) -> tuple[Batch, jax.Array]:
-    """n-step transitions from ``index``: the discounted sum of up to ``n`` rewards of the same
-    episode as the reward, the next_obs and terminal of the last transition taken, and
-    gamma ** (transitions taken), the discount of the target's bootstrap.
-
-    A chain goes on from one stored transition to the next while it did not fall, the next one
-    is stored (not past the newest), and the next one starts where it ended (its obs equals this
-    next_obs). Episodes are stored in order, step by step, so a new episode's first observation
-    ends the chain: after a time-out it bootstraps from the time-out's own next_obs."""
-    capacity = replay.reward.shape[0]
-    first = gather(replay, index)
-    newer = (replay.position - 1 - index) % capacity  # transitions stored after this one
-    reward, end_obs, terminal = first.reward, first.next_obs, first.terminal  # of the chain so far
-    taken = jnp.ones_like(reward)
-    going = terminal == 0.0
-    for k in range(1, n):
-        j = (index + k) % capacity
-        going = going & (k <= newer) & (replay.obs[j] == end_obs).all(axis=-1)
-        reward = reward + jnp.where(going, gamma ** k * replay.reward[j], 0.0)
-        end_obs = jnp.where(going[:, None], replay.next_obs[j], end_obs)
-        terminal = jnp.where(going, replay.terminal[j], terminal)
-        taken = taken + going
-        going = going & (terminal == 0.0)
-    return Batch(first.obs, first.action, reward, end_obs, terminal), jnp.power(jnp.float32(gamma), taken)
-
-
 def sample(replay: Replay, key: jax.Array, batch_size: int) -> Batch:
     return gather(replay, sample_indices(replay, key, (batch_size,)))
 

@@ -6,17 +6,22 @@ import pytest
 
 from td3walker import checkpoint, td3
 from td3walker import replay as replay_lib
+from td3walker.config import AlgorithmConfig
 from td3walker.errors import CheckpointError
 
 
+def pendulum_spec(**algorithm):
+    return td3.TD3Spec.from_config(AlgorithmConfig(**algorithm), 3, 1, (-2.0,), (2.0,))
+
+
 def trained_state(rng, capacity=300, n=200):
-    spec = td3.TD3Spec(3, 1, (-2.0,), (2.0,), width=8, batch_size=16)
+    spec = pendulum_spec(hidden_width=8, batch_size=16)
     state = td3.init(spec, jax.random.PRNGKey(0))
     chunk = replay_lib.Batch(rng.standard_normal((n, 3)).astype(np.float32), rng.uniform(-2, 2, (n, 1)).astype(np.float32),
                              rng.standard_normal(n).astype(np.float32), rng.standard_normal((n, 3)).astype(np.float32),
                              np.zeros(n, np.float32))
     replay = replay_lib.add(replay_lib.empty(capacity, 3, 1), chunk, n)
-    state, _ = td3.run_updates(spec, state, replay, 5, 8)
+    state, _ = td3.run_updates(spec, state, replay, 3, 8)
     return spec, state, replay
 
 
@@ -62,7 +67,7 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
             checkpoint.read_loop_state(odd)
     with pytest.raises(CheckpointError, match="missing loop.env_steps"):
         checkpoint.read_loop_state(path)  # saved above with an empty loop state
-    wider = td3.init(td3.TD3Spec(3, 1, (-2.0,), (2.0,), width=16), jax.random.PRNGKey(0))
+    wider = td3.init(pendulum_spec(hidden_width=16), jax.random.PRNGKey(0))
     with pytest.raises(CheckpointError, match="wrong shape"):
         checkpoint.load(path, wider, 300)
 

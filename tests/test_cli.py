@@ -85,7 +85,8 @@ def test_presets_lists_each(capsys):
     (["train", "--seed", "x"], "--seed: expected an integer >= 0"),
     (["train", "--set", "training.policy_ema_steps=-1"], "'training.policy_ema_steps' must be >= 0"),
     (["train", "--set", "training.snapshot_every=-1"], "'training.snapshot_every' must be >= 0"),
-    (["train", "--set", "noise.beta=5"], "'noise.beta' must be in [0, 4]"),
+    (["train", "--set", "noise.beta=1"], "'noise.beta' was removed from td3walker"),
+    (["train", "--run-dir", "RUN"], "--run-dir RUN already holds a run: choose another, or continue it with --resume RUN"),
     (["train", "--seed", str(2**64)], "'training.seed' must be in [0, 2**32)"),
     (["train", "--set", "algorithm.updates_per_step=inf"], "'algorithm.updates_per_step' must be a finite number"),
     (["train", "--set", "algorithm.replay_size=10000000000000", "--run-dir", "TMP/big"],
@@ -116,7 +117,7 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, walker_run, tmp_path, c
     code = run_cli(argv)
     err = capsys.readouterr().err
     assert code == 2
-    assert message in err
+    assert message.replace(" RUN", f" {walker_run}") in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 

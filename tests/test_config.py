@@ -82,9 +82,6 @@ def test_int_accepted_for_float_and_integral_float_for_int():
     ("training.eval_every=-1", "'training.eval_every' must be >= 0"),
     ("algorithm.replay_size=10", "'algorithm.replay_size' must be >= batch_size"),
     ("env.fall_reward=nan", "'env.fall_reward' must be a finite number"),
-    ("env.reward_scale=0", "'env.reward_scale' must be a positive finite number"),
-    ("env.reward_scale=inf", "'env.reward_scale' must be a positive finite number"),
-    ("env.obs_history=0", "'env.obs_history' must be >= 1"),
     ("algorithm.updates_per_step=inf", "'algorithm.updates_per_step' must be a finite number"),
     ("algorithm.critic_lr=inf", "'algorithm.critic_lr' must be a finite number"),
     ("noise.sigma=inf", "'noise.sigma' must be a finite number"),
@@ -119,3 +116,21 @@ def test_unknown_preset():
 def test_config_is_frozen():
     with pytest.raises(Exception):
         TD3Config().algorithm.tau = 0.1
+
+
+@pytest.mark.parametrize("key, default, other", [
+    ("env.reward_scale", 1.0, 5.0), ("env.obs_history", 1, 4), ("algorithm.keep_successes_every", 1, 5),
+    ("algorithm.fork_model_width", 0, 256), ("algorithm.fork_fade_return", 300.0, 200.0), ("algorithm.n_step", 1, 3),
+    ("noise.beta", 0.0, 1.0)])
+def test_a_removed_switch_loads_at_its_old_default_and_is_refused_otherwise(tmp_path, key, default, other):
+    """Config files written before a switch was removed carry it at its default: they still load,
+    to the same config; any other value names the key and what to do."""
+    section, name = key.split(".")
+    path = tmp_path / "old.toml"
+    path.write_text(f"[{section}]\n{name} = {default!r}\n".replace("True", "true"))
+    assert TD3Config.from_toml(path) == TD3Config()
+    path.write_text(f"[{section}]\n{name} = {other!r}\n")
+    with pytest.raises(ConfigError, match=f"'{key}' was removed from td3walker .*set it to {default!r}, got {other!r}"):
+        TD3Config.from_toml(path)
+    with pytest.raises(ConfigError, match=f"'{key}' was removed"):
+        TD3Config().override(key, other)

@@ -77,19 +77,6 @@ def test_timeout_is_truncated_not_terminal():
     assert reward == info["true_reward"]  # a non-fall reward is never changed
 
 
-@pytest.mark.parametrize("fall_reward", [-100.0, -5.0])
-def test_reward_scale_multiplies_every_reward_but_a_fall(fall_reward):
-    env = make_env("BipedalWalker-v3", fall_reward=fall_reward, reward_scale=5.0)
-    env.reset(seed=FALL_SEED)
-    rng = np.random.default_rng(FALL_SEED)
-    for _ in range(2000):
-        _, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 4))
-        if info["fell"]:
-            break
-        assert reward == pytest.approx(5.0 * info["true_reward"], rel=1e-12)
-    assert info["fell"] and terminated and reward == fall_reward
-
-
 def test_hardcore_registered_id_has_2000_step_limit():
     env = make_env("BipedalWalkerHardcore-v3")
     assert env.spec.max_episode_steps == 2000
@@ -107,41 +94,12 @@ def test_unknown_env_and_walker_only_switches_are_clear_errors():
         make_env("NoSuchEnv-v0")
     with pytest.raises(EnvError, match="BipedalWalker only"):
         make_env("Pendulum-v1", fall_reward=-1.0)
-    with pytest.raises(EnvError, match="BipedalWalker only"):
-        make_env("Pendulum-v1", reward_scale=5.0)
     with pytest.raises(EnvError, match="continuous"):
         make_env("CartPole-v1")
     env = make_env("Pendulum-v1")
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(1, np.float32))
     assert info["fell"] is False and info["reached_goal"] is False
-
-
-@pytest.mark.parametrize("env_id", ["BipedalWalkerHardcore-v3", "Pendulum-v1"])
-def test_obs_history_is_the_last_n_observations_oldest_first(env_id):
-    """A real episode beside the same one without history: each step's observation is the
-    last 3 plain ones, the reset observation filling the history; rewards and ends unchanged."""
-    walker = env_id.startswith("Bipedal")
-    options = {"fall_reward": -1.0, "terminal_on_fall_only": True} if walker else {}
-    plain, stacked = make_env(env_id, **options), make_env(env_id, obs_history=3, **options)
-    size = plain.observation_space.shape[0]
-    assert stacked.observation_space.shape == (3 * size,)
-    first, _ = plain.reset(seed=FALL_SEED)
-    obs, _ = stacked.reset(seed=FALL_SEED)
-    assert obs.dtype == np.float32
-    np.testing.assert_array_equal(obs, np.concatenate([first] * 3))
-    history = [first] * 3
-    rng = np.random.default_rng(FALL_SEED)
-    for _ in range(400):
-        action = rng.uniform(-1, 1, plain.action_space.shape).astype(np.float32)
-        p_obs, p_reward, p_term, p_trunc, p_info = plain.step(action)
-        obs, reward, terminated, truncated, info = stacked.step(action)
-        history = history[1:] + [p_obs]
-        np.testing.assert_array_equal(obs, np.concatenate(history))
-        assert (reward, terminated, truncated, info["fell"]) == (p_reward, p_term, p_trunc, p_info["fell"])
-        if terminated or truncated:
-            break
-    assert not walker or info["fell"]  # the walker's random episode ran to its fall
 
 
 def test_an_episode_depends_on_its_seed_and_actions_only():

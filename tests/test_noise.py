@@ -36,19 +36,3 @@ def spectrum_slope(x):
     power = (np.abs(np.fft.rfft(x, axis=-1)) ** 2).mean(axis=0)[1:]
     freqs = np.fft.rfftfreq(x.shape[-1])[1:]
     return np.polyfit(np.log(freqs), np.log(power), 1)[0]
-
-
-@pytest.mark.parametrize("beta", [0.0, 1.0, 2.0])
-def test_episode_noise_is_unit_variance_with_power_falling_as_one_over_f_to_the_beta(beta):
-    from td3walker.noise import episode_noise
-
-    rng = np.random.default_rng(7)
-    rows = np.stack([episode_noise(beta, 1600, 4, rng) for _ in range(64)])  # 64 episodes
-    assert rows.shape == (64, 1600, 4)
-    assert abs(rows.std(axis=1).mean() - 1.0) < (0.05 if beta < 2 else 0.25)  # red noise wanders: looser
-    slope = spectrum_slope(rows.transpose(0, 2, 1).reshape(-1, 1600))
-    assert abs(slope + beta) < 0.1, slope
-    lag1 = np.mean([np.corrcoef(r[:-1, 0], r[1:, 0])[0, 1] for r in rows])
-    assert (lag1 < 0.1) if beta == 0 else (lag1 > (0.6 if beta == 1 else 0.95)), lag1
-    again = episode_noise(beta, 1600, 4, np.random.default_rng(7))
-    np.testing.assert_array_equal(again, rows[0])  # the generator fixes it

@@ -200,32 +200,13 @@ def test_average_command_writes_a_policy_that_loads(tmp_path, capsys):
         assert message in err and len(err.strip().splitlines()) == 1
 
 
-def test_a_policy_with_observation_history_gets_its_history_in_evaluation(tmp_path):
-    """A policy trained with env.obs_history = 3 takes 72 inputs; evaluate gives it the stacked
-    env, and its scores are those of playing that env by hand."""
-    from td3walker.envs import make_env
-
-    policy = random_policy(np.random.default_rng(6), obs=72)
-    policy.metadata["obs_history"] = 3
-    loaded = load_policy(policy.save(tmp_path / "history.safetensors"))
-    assert loaded.obs_history == 3 and loaded.obs_dim == 72
-    with pytest.raises(ValueError, match=r"last 3 observations .*obs_history=3"):
-        loaded(np.zeros(24))
-    result = evaluate(loaded, "BipedalWalker-v3", episodes=2, seed=21)
-    env = make_env("BipedalWalker-v3", obs_history=3)
-    for i, expected in enumerate(result.returns):
-        obs, _ = env.reset(seed=21 + i)
-        total, done = 0.0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(loaded(obs))
-            total, done = total + reward, terminated or truncated
-        assert total == expected
-    with pytest.raises(PolicyFileError, match="has 24 and 4"):
-        evaluate(random_policy(np.random.default_rng(7), obs=48), "BipedalWalker-v3", episodes=1)  # no history said
-
-
-def test_a_history_that_does_not_divide_the_inputs_is_a_corrupt_file(tmp_path):
+def test_a_policy_of_the_removed_observation_history_is_refused_and_one_of_the_default_loads(tmp_path):
+    """env.obs_history was removed: a file that says 1 (the shipped policies do) loads, any other
+    value is one clear error naming it."""
     policy = random_policy(np.random.default_rng(8), obs=24)
-    path = policy.save(tmp_path / "bad.safetensors", obs_history=5)
-    with pytest.raises(PolicyFileError, match="obs_history 5 does not divide the observation size 24"):
-        load_policy(path)
+    assert load_policy(policy.save(tmp_path / "one.safetensors", obs_history=1)).obs_dim == 24
+    with pytest.raises(PolicyFileError, match="trained with env.obs_history = 3, which td3walker no longer has"):
+        load_policy(random_policy(np.random.default_rng(6), obs=72).save(tmp_path / "three.safetensors", obs_history=3))
+    from td3walker.cli import main
+
+    assert main(["evaluate", str(tmp_path / "three.safetensors")]) == 2

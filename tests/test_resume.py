@@ -17,12 +17,12 @@ from td3walker.loop import BRANCH_FIXED
 from td3walker.policy import load_policy_file
 
 
-def config(keep_successes_every=1, fork_model_width=0, obs_history=1, policy_ema_steps=0, noise_beta=0.0):
+def config(policy_ema_steps=0, updates_per_step=1.0):
     return TD3Config.from_dict({
-        "env": {"id": "Pendulum-v1", "obs_history": obs_history},
+        "env": {"id": "Pendulum-v1"},
         "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 10_000,
-                      "keep_successes_every": keep_successes_every, "fork_model_width": fork_model_width},
-        "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9, "beta": noise_beta},
+                      "updates_per_step": updates_per_step},
+        "noise": {"schedule": "exponential", "sigma": 0.3, "sigma_final": 0.05, "decay_rate": 0.9},
         "training": {"total_steps": 5000, "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 0,
                      "chunk_size": 50, "policy_ema_steps": policy_ema_steps},
     })
@@ -54,17 +54,12 @@ def episode_rows(run_dir):
     return [line.rsplit(",", 1)[0] for line in (run_dir / "episodes.csv").read_text().splitlines()]
 
 
-# keep_successes_every 3: episodes wait on the host before the buffer; fork_model_width 16: FORK's
-# model, its optimiser and the recent returns that set its weight are restored too; obs_history 2:
-# the resumed env's history of the unfinished episode is rebuilt; policy_ema_steps 400: the
-# moving average of the actor is restored and goes on as in the straight run; noise_beta 1: the
-# unfinished episode's pink noise is restored, not drawn again
-@pytest.mark.parametrize("keep_successes_every, fork_model_width, obs_history, policy_ema_steps, noise_beta",
-                         [(1, 0, 1, 0, 0.0), (3, 0, 2, 0, 0.0), (1, 16, 1, 0, 0.0), (1, 0, 1, 400, 0.0),
-                          (1, 0, 1, 0, 1.0)])
-def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_successes_every, fork_model_width,
-                                                          obs_history, policy_ema_steps, noise_beta):
-    settings = config(keep_successes_every, fork_model_width, obs_history, policy_ema_steps, noise_beta)
+# policy_ema_steps 400: the moving average of the actor is restored and goes on as in the straight
+# run; updates_per_step 1.5: a chunk of 50 env steps owes 75 updates, one of them left to wait
+# for the next chunk's group, across the checkpoint
+@pytest.mark.parametrize("policy_ema_steps, updates_per_step", [(0, 1.0), (400, 1.0), (0, 1.5)])
+def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, policy_ema_steps, updates_per_step):
+    settings = config(policy_ema_steps, updates_per_step)
     straight = td3walker.train(settings, tmp_path / "straight", tensorboard=False)
     assert not straight.interrupted
 
@@ -98,7 +93,6 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, keep_success
     for a, b in zip(*saved):
         np.testing.assert_array_equal(a["w"], b["w"])
     assert ("loop.ema.0.w" in read_checkpoint(run_dir)[0]) == bool(policy_ema_steps)
-    assert ("loop.episode_noise" in read_checkpoint(run_dir)[0]) == bool(noise_beta)
 
 
 def test_resume_can_extend_the_budget(tmp_path):
@@ -134,7 +128,7 @@ def test_resume_bad_input(tmp_path, capsys):
 
 
 def test_a_run_directory_being_trained_cannot_be_resumed_by_a_second_process(tmp_path, capsys):
-    from td3walker.loop import LOCK_NAME, lock_run_dir
+    from td3walker.rundir import LOCK_NAME, lock_run_dir
 
     short = config().override("training.total_steps", 600).override("training.eval_every", 0)
     td3walker.train(short, tmp_path / "run", tensorboard=False)  # and lets go of the lock when it ends
@@ -177,14 +171,12 @@ def test_a_second_ctrl_c_while_the_run_is_written_does_not_cut_it_short(tmp_path
     assert load_policy_file(tmp_path / "run" / "policy.safetensors").metadata["steps_trained"] == 600
 
 
-@pytest.mark.parametrize("keep_successes_every", [1, 3])
-def test_a_crash_inside_a_chunk_saves_the_run_as_the_chunk_began_and_it_resumes_exactly(
-        tmp_path, monkeypatch, keep_successes_every):
+def test_a_crash_inside_a_chunk_saves_the_run_as_the_chunk_began_and_it_resumes_exactly(tmp_path, monkeypatch):
     import gymnasium as gym
 
-    from td3walker import loop as loop_module
+    from td3walker import collect as collect_module
 
-    straight = td3walker.train(config(keep_successes_every), tmp_path / "straight", tensorboard=False)
+    straight = td3walker.train(config(), tmp_path / "straight", tensorboard=False)
 
     class CrashAt(gym.Wrapper):  # the physics engine fails at env step 1234 (chunks are 50 steps)
         steps = 0
@@ -195,11 +187,11 @@ def test_a_crash_inside_a_chunk_saves_the_run_as_the_chunk_began_and_it_resumes_
                 raise RuntimeError("boom")
             return self.env.step(action)
 
-    make_env = loop_module.make_env
-    monkeypatch.setattr(loop_module, "make_env", lambda *args, **kwargs: CrashAt(make_env(*args, **kwargs)))
+    make_env = collect_module.make_env
+    monkeypatch.setattr(collect_module, "make_env", lambda *args, **kwargs: CrashAt(make_env(*args, **kwargs)))
     run_dir = tmp_path / "crashed"
     with pytest.raises(RuntimeError, match="boom"):
-        td3walker.train(config(keep_successes_every), run_dir, tensorboard=False)
+        td3walker.train(config(), run_dir, tensorboard=False)
     _, loop = read_checkpoint(run_dir)
     assert loop["env_steps"] == 1200  # where the chunk in hand began
     monkeypatch.undo()
@@ -222,10 +214,10 @@ def test_a_second_signal_skips_the_evaluation_being_waited_for_and_the_run_is_sa
     import os
     import threading
 
-    from td3walker import loop as loop_module
+    from td3walker import evaluator as evaluator_module, signals
 
     handled, release = threading.Event(), threading.Event()
-    handle = loop_module._StopFlag._handle
+    handle = signals.StopFlag._handle
 
     def noted(self, signum, frame):
         handle(self, signum, frame)
@@ -244,8 +236,8 @@ def test_a_second_signal_skips_the_evaluation_being_waited_for_and_the_run_is_sa
         release.wait(120)
         raise RuntimeError("this evaluation was skipped: nobody reads it")
 
-    monkeypatch.setattr(loop_module._StopFlag, "_handle", noted)
-    monkeypatch.setattr(loop_module, "run_episodes", slow_evaluation)
+    monkeypatch.setattr(signals.StopFlag, "_handle", noted)
+    monkeypatch.setattr(evaluator_module, "run_episodes", slow_evaluation)
     try:
         result = td3walker.train(config(), tmp_path / "run", tensorboard=False)
         assert not release.is_set()  # train returned while the evaluation still ran
@@ -336,9 +328,8 @@ def test_branch_bad_input(tmp_path, capsys):
     td3walker.train(config().override("training.total_steps", 600).override("training.eval_every", 0), source,
                     tensorboard=False)
     changed = {"env.id": "MountainCarContinuous-v0", "algorithm.hidden_width": 64, "algorithm.hidden_depth": 3,
-               "algorithm.fork_model_width": 8, "algorithm.replay_size": 20_000, "algorithm.keep_successes_every": 2,
-               "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0, "training.seed": 5,
-               "env.obs_history": 2, "algorithm.critic_layer_norm": True}
+               "algorithm.replay_size": 20_000, "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0,
+               "training.seed": 5, "algorithm.critic_layer_norm": True}
     assert sorted(changed) == sorted(BRANCH_FIXED)
     for key, value in changed.items():
         with pytest.raises(TD3WalkerError, match=f"cannot change {key} "):

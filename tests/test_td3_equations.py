@@ -7,6 +7,7 @@ import pytest
 
 from td3walker import networks, td3
 from td3walker import replay as replay_lib
+from td3walker.config import AlgorithmConfig
 
 OBS, ACT, WIDTH, BATCH = 5, 3, 16, 32
 LOW = np.array([-1.0, -2.0, 0.0], np.float32)
@@ -14,7 +15,19 @@ HIGH = np.array([1.0, 2.0, 3.0], np.float32)
 
 
 def make_spec(**kw):
-    return td3.TD3Spec(OBS, ACT, tuple(LOW), tuple(HIGH), width=WIDTH, depth=2, batch_size=BATCH, **kw)
+    algorithm = AlgorithmConfig(**dict(dict(hidden_width=WIDTH, hidden_depth=2, batch_size=BATCH), **kw))
+    return td3.TD3Spec.from_config(algorithm, OBS, ACT, LOW, HIGH)
+
+
+def test_spec_takes_every_hyperparameter_from_the_config_by_name():
+    algorithm = AlgorithmConfig(gamma=0.9, tau=0.02, actor_lr=3e-4, critic_lr=2e-3, batch_size=64, target_noise=0.3,
+                                target_noise_clip=0.4, policy_delay=3, hidden_width=17, hidden_depth=3,
+                                critic_layer_norm=True)
+    spec = td3.TD3Spec.from_config(algorithm, OBS, ACT, LOW, HIGH)
+    for name in ("gamma", "tau", "actor_lr", "critic_lr", "batch_size", "target_noise", "target_noise_clip",
+                 "policy_delay", "hidden_width", "hidden_depth", "critic_layer_norm"):
+        assert getattr(spec, name) == getattr(algorithm, name), name
+    assert (spec.obs_dim, spec.act_dim, spec.action_low, spec.action_high) == (OBS, ACT, tuple(LOW), tuple(HIGH))
 
 
 def to_np(tree):
@@ -171,30 +184,33 @@ def filled_replay(rng, n=500):
     return replay_lib.add(replay, chunk, n)
 
 
-def test_update_delays_actor_and_moves_targets_by_exactly_tau(state, rng):
+def test_a_group_is_policy_delay_critic_updates_then_the_actor_and_targets_by_exactly_tau(state, rng):
+    """The delayed policy update: the critics move on every update, the actor and the targets
+    (eqs. 4-6) once per group, after the critics' last update and on its batch."""
     spec = make_spec(policy_delay=3, tau=0.05)
     replay = filled_replay(rng)
-    batch = replay_lib.sample(replay, jax.random.PRNGKey(0), BATCH)
-    update = jax.jit(lambda s, b, k: td3.update(spec, s, b, k))
-    s = state
-    for i in range(1, 7):
-        before = s
-        s, (_, _, _, did_actor) = update(s, batch, td3.smoothing_noise(spec, jax.random.PRNGKey(i), batch.action.shape))
-        assert int(s.updates) == i
-        assert bool(did_actor) == (i % 3 == 0)
-        assert int(s.actor_updates) == i // 3
-        # critics move on every update
-        assert not np.allclose(s.critic[0]["w"], before.critic[0]["w"])
-        if i % 3:
-            for a, b in zip(jax.tree.leaves((s.actor, s.actor_target, s.critic_target)),
-                            jax.tree.leaves((before.actor, before.actor_target, before.critic_target))):
-                np.testing.assert_array_equal(a, b)
-        else:
-            assert not np.allclose(s.actor[0]["w"], before.actor[0]["w"])
-            for new, old_t, new_t in ((s.actor, before.actor_target, s.actor_target),
-                                      (s.critic, before.critic_target, s.critic_target)):
-                for n_, o_, t_ in zip(jax.tree.leaves(new), jax.tree.leaves(old_t), jax.tree.leaves(new_t)):
-                    np.testing.assert_allclose(t_, 0.05 * np.asarray(n_) + 0.95 * np.asarray(o_), rtol=1e-5, atol=1e-7)
+    batches = [replay_lib.sample(replay, jax.random.PRNGKey(i), BATCH) for i in range(3)]
+    eps = [td3.smoothing_noise(spec, jax.random.PRNGKey(10 + i), (BATCH, ACT)) for i in range(3)]
+    got, (critic_sum, _, _) = jax.jit(lambda s: td3.update_group(spec, s, batches, eps))(state)
+    want, want_sum = state, 0.0
+    for batch, noise in zip(batches, eps):
+        before = want
+        want, loss, _ = td3.critic_update(spec, want, batch, noise)
+        want_sum += float(loss)
+        assert not np.allclose(want.critic[0]["w"], before.critic[0]["w"])  # each critic update moves them
+        for a, b in zip(jax.tree.leaves((want.actor, want.actor_target, want.critic_target)),
+                        jax.tree.leaves((before.actor, before.actor_target, before.critic_target))):
+            np.testing.assert_array_equal(a, b)  # the actor and targets wait
+    critics_done = want
+    want, _ = td3.actor_and_target_update(spec, want, batches[-1])
+    assert (int(got.updates), int(got.actor_updates)) == (3, 1)
+    np.testing.assert_allclose(critic_sum, want_sum, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(got[:6]), jax.tree.leaves(want[:6])):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    for new, old_t, new_t in ((got.actor, state.actor_target, got.actor_target),
+                              (critics_done.critic, state.critic_target, got.critic_target)):
+        for n_, o_, t_ in zip(jax.tree.leaves(new), jax.tree.leaves(old_t), jax.tree.leaves(new_t)):
+            np.testing.assert_allclose(t_, 0.05 * np.asarray(n_) + 0.95 * np.asarray(o_), rtol=1e-5, atol=1e-7)
 
 
 def test_critic_step_reduces_td_error_on_a_fixed_batch(state, rng):
@@ -206,8 +222,8 @@ def test_critic_step_reduces_td_error_on_a_fixed_batch(state, rng):
     y = td3.td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs,
                        td3.target_actions(spec, state.actor_target, batch.next_obs, eps))
     loss_before, _ = td3.critic_loss(state.critic, batch.obs, batch.action, y)
-    # the same batch and smoothing noise each step; a large delay keeps the targets fixed
-    step = jax.jit(lambda s: td3.update(make_spec(policy_delay=1000, critic_lr=1e-2), s, batch, eps)[0])
+    # the same batch and smoothing noise each step; no actor update keeps the targets fixed
+    step = jax.jit(lambda s: td3.critic_update(make_spec(critic_lr=1e-2), s, batch, eps)[0])
     s = state
     for _ in range(50):
         s = step(s)
@@ -218,46 +234,41 @@ def test_critic_step_reduces_td_error_on_a_fixed_batch(state, rng):
 def test_run_updates_counts_exactly(state, rng):
     spec = make_spec(policy_delay=2)
     replay = filled_replay(rng)
-    s, metrics = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n, 40))(state, replay, 37)
-    assert int(s.updates) == 37 and int(s.actor_updates) == 18
+    s, metrics = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n, 40))(state, replay, 18)
+    assert int(s.updates) == 36 and int(s.actor_updates) == 18
     assert np.isfinite(float(metrics.critic_loss))
+    s, _ = jax.jit(lambda s, r, n: td3.run_updates(spec, s, r, n, 40))(state, replay, 25)  # capped by max_updates
+    assert int(s.updates) == 40 and int(s.actor_updates) == 20
 
 
-@pytest.mark.parametrize("delay, done_before, count", [
-    (2, 0, 3),  # groups of two, then one left over
-    (2, 1, 6),  # one update to reach a multiple of the delay, groups, one left over
-    (3, 2, 8),
-    (1, 0, 4),
-    (5, 3, 7),  # a delay too long to unroll: one update at a time
-])
-def test_run_updates_is_updates_on_fresh_batches_and_noise(state, rng, delay, done_before, count):
-    """A chunk of updates equals update() applied in turn to the chunk's declared random
-    draws: a fresh uniform batch and fresh smoothing noise for every update, and the actor's
-    turn every ``delay``-th critic update counted from the run's start."""
+@pytest.mark.parametrize("delay, groups", [(2, 3), (3, 2), (1, 4), (5, 1), (2, 0)])
+def test_run_updates_is_groups_on_fresh_batches_and_noise(state, rng, delay, groups):
+    """A chunk of updates equals update_group() applied in turn to the chunk's declared random
+    draws: a fresh uniform batch and fresh smoothing noise for every critic update."""
     spec = make_spec(policy_delay=delay)
     replay = filled_replay(rng)
-    state = state._replace(updates=jnp.int32(done_before))
-    max_count = count + 2
-    got, metrics = jax.jit(lambda s, r: td3.run_updates(spec, s, r, count, max_count))(state, replay)
+    max_count = (groups + 1) * delay
+    got, metrics = jax.jit(lambda s, r: td3.run_updates(spec, s, r, groups, max_count))(state, replay)
     _, sample_key, noise_key = jax.random.split(state.key, 3)
     indices = replay_lib.sample_indices(replay, sample_key, (max_count, BATCH))
     eps = td3.smoothing_noise(spec, noise_key, (max_count, BATCH, ACT))
     assert len({tuple(np.asarray(row)) for row in indices}) == max_count
     assert int(np.asarray(indices).max()) < int(replay.size)
-    want, logged = state, []
-    for i in range(count):
-        want, out = td3.update(spec, want, replay_lib.gather(replay, indices[i]), eps[i])
-        logged.append([float(v) for v in out])
-    c_loss, a_loss, q_mean, did_actor = np.array(logged).T
-    np.testing.assert_allclose(metrics.critic_loss, c_loss.mean(), rtol=1e-4)  # what the logs show: means
-    np.testing.assert_allclose(metrics.q_mean, q_mean.mean(), rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(metrics.actor_loss, a_loss[did_actor == 1].mean() if did_actor.any() else 0.0,
-                               rtol=1e-4, atol=1e-6)
+    want, critic_losses, actor_losses, q_means = state, [], [], []
+    for g in range(groups):
+        rows = range(g * delay, (g + 1) * delay)
+        want, (c_sum, a_loss, q_sum) = td3.update_group(
+            spec, want, [replay_lib.gather(replay, indices[i]) for i in rows], [eps[i] for i in rows])
+        critic_losses.append(float(c_sum) / delay)
+        actor_losses.append(float(a_loss))
+        q_means.append(float(q_sum) / delay)
+    if groups:  # what the logs show: means
+        np.testing.assert_allclose(metrics.critic_loss, np.mean(critic_losses), rtol=1e-4)
+        np.testing.assert_allclose(metrics.q_mean, np.mean(q_means), rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(metrics.actor_loss, np.mean(actor_losses), rtol=1e-4, atol=1e-6)
     for a, b in zip(jax.tree.leaves(got[:6]), jax.tree.leaves(want[:6])):  # networks, targets, optimisers
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    assert int(got.updates) == done_before + count
-    assert int(got.actor_updates) == (done_before + count) // delay - done_before // delay
-    assert int(got.actor_updates) == int(want.actor_updates)
+    assert (int(got.updates), int(got.actor_updates)) == (groups * delay, groups)
     assert not np.allclose(eps[0], eps[1])
     # the key moves on, so the next chunk draws new batches and noise
     assert not np.array_equal(np.asarray(got.key), np.asarray(state.key))

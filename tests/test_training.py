@@ -6,7 +6,7 @@ import pytest
 import td3walker
 from td3walker import TD3Config, checkpoint
 from td3walker.logs import read_csv
-from td3walker.loop import updates_due
+from td3walker.learner import updates_due
 
 
 def pendulum_config(**training):
@@ -27,11 +27,12 @@ def test_chunked_loop_does_exactly_the_configured_updates(tmp_path, updates_per_
         "training": {"total_steps": 1001, "eval_every": 0, "chunk_size": chunk_size, "checkpoint_every": 0},
     })
     result = td3walker.train(config, tmp_path / "run", tensorboard=False)
-    expected = int((1001 - 300) * updates_per_step)
-    assert updates_due(config, 1001) == expected
+    due = int((1001 - 300) * updates_per_step)
+    assert updates_due(config, 1001) == due
     assert result.env_steps == 1001
-    assert result.updates == expected
-    assert result.actor_updates == expected // delay
+    # in whole groups of `delay` critic updates and one actor update: fewer than `delay` wait
+    assert result.updates == due - due % delay
+    assert result.actor_updates == due // delay
     assert result.episodes == 5  # Pendulum: 200-step episodes
 
 
@@ -60,11 +61,11 @@ def test_policy_ema_steps_evaluates_and_saves_the_moving_average_of_the_explorin
     """The saved and evaluated policy is the exp(-n/H)-weighted average of the actor snapshots the
     loop explored with (one per chunk of n env steps), recomputed here in float64; the online
     actor, which explores, is unchanged by it."""
-    from td3walker import loop as loop_lib, td3
+    from td3walker import learner as learner_lib, td3
 
     snapshots = []
     real = td3.actor_numpy
-    monkeypatch.setattr(loop_lib.td3, "actor_numpy", lambda state: snapshots.append(real(state)) or snapshots[-1])
+    monkeypatch.setattr(learner_lib.td3, "actor_numpy", lambda state: snapshots.append(real(state)) or snapshots[-1])
     horizon, chunk = 300, 50
     config = pendulum_config(total_steps=1500, eval_every=500, eval_episodes=1, chunk_size=chunk,
                              policy_ema_steps=horizon).override("algorithm.learning_starts", 200)
@@ -172,95 +173,6 @@ def test_exploration_is_uniform_until_learning_starts_then_follows_the_logged_sc
     actions = load_file(str(tmp_path / "run" / "checkpoint.safetensors"))["replay.action"][:1000, 0]
     assert actions.min() > -2.0 and actions.max() < 2.0 and actions.min() < -1.98 and actions.max() > 1.98
     assert abs(actions.mean()) < 0.15 and abs(actions.std() - 4 / np.sqrt(12)) < 0.07  # uniform on [-2, 2]
-
-
-def test_coloured_noise_is_drawn_per_episode_and_added_step_by_step(tmp_path, monkeypatch):
-    """noise.beta > 0: one sequence per episode (the real one is tested in test_noise), its row t
-    times sigma added to the actor's action at the episode's step t. A sequence of +-100 that
-    switches sign at a different step in each episode clips every action to the bound it says."""
-    import td3walker.loop as loop_lib
-
-    drawn = []
-
-    def fake_noise(beta, steps, act_dim, rng):
-        assert beta == 1.0 and act_dim == 1
-        rng.normal()  # from the loop's generator, like the real one
-        switch = 20 * (len(drawn) + 1)
-        drawn.append(np.where(np.arange(steps) < switch, 100.0, -100.0)[:, None])
-        return drawn[-1]
-
-    monkeypatch.setattr(loop_lib, "episode_noise", fake_noise)
-    config = pendulum_config(total_steps=1600, eval_every=0).override("noise.beta", 1.0)
-    td3walker.train(config, tmp_path / "run", tensorboard=False)
-    assert len(drawn) == 1600 // 200 + 1  # one per episode, the last one begun at the end
-    from safetensors.numpy import load_file
-    actions = load_file(str(tmp_path / "run" / "checkpoint.safetensors"))["replay.action"][:1600, 0]
-    for episode in range(5, 8):  # learning from step 1000: episodes 6-8 explore with the noise
-        expected = np.where(np.arange(200) < 20 * (episode + 1), 2.0, -2.0)  # Pendulum's bounds
-        np.testing.assert_array_equal(actions[200 * episode:200 * (episode + 1)], expected)
-    assert np.abs(actions[:1000]).max() < 2.0  # uniform random actions before learning starts
-
-
-def test_keep_successes_every_drops_all_but_one_in_n_successes(tmp_path):
-    """Pendulum never falls: with keep_successes_every=3 the buffer holds episodes 1, 4, 7, 10
-    of ten (200 steps each), in order, and nothing of the others."""
-    from td3walker.envs import make_env
-
-    config = TD3Config.from_dict({
-        "env": {"id": "Pendulum-v1"},
-        "algorithm": {"hidden_width": 16, "learning_starts": 1000, "batch_size": 32, "replay_size": 5000,
-                      "keep_successes_every": 3},
-        "training": {"total_steps": 2000, "eval_every": 0, "chunk_size": 50},
-    })
-    run = td3walker.train(config, tmp_path / "run", tensorboard=False)
-    assert run.episodes == 10
-    obs, _ = stored_replay(tmp_path / "run")
-    assert obs.shape[0] == 4 * 200
-    env = make_env("Pendulum-v1")
-    starts = [env.reset(seed=0)[0]] + [env.reset()[0] for _ in range(9)]
-    for row, episode in zip(range(0, 800, 200), (0, 3, 6, 9)):
-        np.testing.assert_array_equal(obs[row], starts[episode])
-
-
-def test_keep_successes_every_keeps_every_fall(tmp_path):
-    """BipedalWalker with random actions: every episode that fell is stored whole; of the
-    others (time-outs) only the first of every 5."""
-    config = TD3Config.preset("walker").override("algorithm.keep_successes_every", 5)
-    config = config.override("algorithm.learning_starts", 3000).override("training.total_steps", 3000)
-    config = config.override("training.eval_every", 0)
-    td3walker.train(config, tmp_path / "run", tensorboard=False)
-    episodes = read_csv(tmp_path / "run" / "episodes.csv")
-    successes = [row for row in episodes if not row["fell"]]
-    expected = sum(row["length"] for row in episodes if row["fell"]) + \
-        sum(row["length"] for i, row in enumerate(successes) if i % 5 == 0)
-    obs, _ = stored_replay(tmp_path / "run")
-    assert any(row["fell"] for row in episodes)
-    assert obs.shape[0] == expected
-
-
-def test_reward_scale_reaches_the_training_reward_only(tmp_path):
-    """BipedalWalker with random actions, env.reward_scale 5 and a fall reward of -5: each logged
-    training return is 5x the true return without gymnasium's -100, then -5 if it fell."""
-    config = TD3Config.preset("walker").override("env.reward_scale", 5.0).override("env.fall_reward", -5.0)
-    config = config.override("algorithm.learning_starts", 1000).override("training.total_steps", 1000)
-    config = config.override("training.eval_every", 0)
-    td3walker.train(config, tmp_path / "run", tensorboard=False)
-    episodes = read_csv(tmp_path / "run" / "episodes.csv")
-    assert episodes and all(row["fell"] for row in episodes)
-    for row in episodes:
-        assert row["training_return"] == pytest.approx(5.0 * (row["return"] + 100.0) - 5.0, abs=0.01)  # CSV: 6 digits
-
-
-def test_obs_history_trains_and_ships_a_policy_that_plays_with_it(tmp_path):
-    """Pendulum (3 observations) with env.obs_history = 2: the learner and the policy take 6
-    inputs, the policy file says so, and evaluating it needs no further argument."""
-    config = pendulum_config(total_steps=1500, eval_every=1500, eval_episodes=1).override("env.obs_history", 2)
-    result = td3walker.train(config, tmp_path / "run", tensorboard=False)
-    policy = td3walker.load_policy(result.policy_path)
-    assert policy.obs_dim == 6 and policy.obs_history == 2
-    assert td3walker.evaluate(policy, episodes=1, seed=5).episodes == 1
-    evaluations = read_csv(tmp_path / "run" / "evaluations.csv")
-    assert len(evaluations) == 1
 
 
 def test_snapshot_every_saves_what_an_evaluation_would_take_and_leaves_the_training_as_it_was(tmp_path):
