@@ -26,7 +26,6 @@ every 10k steps):
   TD3 on BipedalWalker) or 0.97, not 0.99: a shorter horizon, candidates for solving in fewer
   steps and for a higher return.
 - walker-ln / walker-ln-utd2 / walker-ln-utd4: layer-normed critics, with 1, 2 or 4 updates per env step.
-- walker-nstep3 / walker-nstep5: `walker` with 3- or 5-step targets (`algorithm.n_step`).
 - walker-tau-0.02 / walker-tau-0.05: `walker` with a target rate of 0.02 or 0.05 (not 0.005).
 - walker-tau-0.02-decay-60k / walker-tau-0.05-decay-60k: tau 0.02 or 0.05 with the exploration
   noise decayed by 60k steps (not 150k); the second is the preset `walker-fast` without its
@@ -45,7 +44,6 @@ every 10k steps):
   exactly as walker-tau-0.05-decay-60k, so the two are compared seed by seed.
 - fast-ema-starts-2k / fast-ema-sigma-0.1: two of the screens again on `walker-fast` as it is now
   (with the moving average).
-- fast-pink / fast-red: `walker-fast` with coloured exploration noise (`noise.beta` 1 or 2).
 - fast-critic-lr-2e-3 / fast-target-noise-0.1 / fast-batch-512 / fast-gamma-0.98 / fast-utd1.5 /
   fast-ln / fast-ln-utd1.5 / fast-ln-utd1.5-decay-40k / fast-ln-utd1.5-fall-10: `walker-fast`
   with a critic learning rate of 2e-3, target smoothing noise 0.1, batches of 512, a discount of
@@ -110,9 +108,6 @@ VARIANTS = {
     "walker-ln-utd4": ("walker", ["algorithm.critic_layer_norm=true", "algorithm.updates_per_step=4"]),
     # learning from 2k env steps instead of 10k, alone (walker-quick also shortened the noise decay)
     "walker-starts-2k": ("walker", ["algorithm.learning_starts=2000"]),
-    # n-step targets: rewards reach the critic's target n steps sooner, at one update per step
-    "walker-nstep3": ("walker", ["algorithm.n_step=3"]),
-    "walker-nstep5": ("walker", ["algorithm.n_step=5"]),
     # faster-moving targets (TD3-FORK's tau): values propagate in fewer updates
     "walker-tau-0.02": ("walker", ["algorithm.tau=0.02"]),
     "walker-tau-0.05": ("walker", ["algorithm.tau=0.05"]),
@@ -140,9 +135,6 @@ VARIANTS = {
     # and the same screens with the moving average (walker-fast as it is now)
     "fast-ema-starts-2k": ("walker-fast", ["algorithm.learning_starts=2000"]),
     "fast-ema-sigma-0.1": ("walker-fast", ["noise.sigma=0.1"]),
-    # coloured exploration noise (noise.beta): pink (1) and red (2) instead of white
-    "fast-pink": ("walker-fast", ["noise.beta=1.0"]),
-    "fast-red": ("walker-fast", ["noise.beta=2.0"]),
     # more one-setting screens on walker-fast (with its moving average), 50k steps
     "fast-critic-lr-2e-3": ("walker-fast", ["algorithm.critic_lr=2e-3"]),
     "fast-target-noise-0.1": ("walker-fast", ["algorithm.target_noise=0.1"]),
@@ -223,7 +215,6 @@ def finished_steps(run_dir: Path) -> int:
     path = run_dir / "evaluations.csv"
     if not path.exists():
         return 0
-    sys.path.insert(0, str(ROOT))
     from td3walker.logs import read_csv
 
     rows = read_csv(path)
@@ -239,7 +230,6 @@ def keep(run_dir: Path) -> None:
 
 
 def summarise(run_dir: Path) -> dict:
-    sys.path.insert(0, str(ROOT))
     from td3walker.logs import read_csv
 
     evals = read_csv(run_dir / "evaluations.csv")
@@ -271,7 +261,6 @@ def fmt(value, pattern="{:.0f}"):
 
 
 def report(out_png: Path, plotted: list[str]) -> None:
-    sys.path.insert(0, str(ROOT))
     from td3walker.plots import plot_runs
 
     dirs = sorted(d for d in KEPT.iterdir()  # the v3 variants' runs (hardcore runs are kept there too)

@@ -30,6 +30,7 @@ def main() -> None:
     import numpy as np
 
     from td3walker import checkpoint, td3
+    from td3walker.config import AlgorithmConfig
     from td3walker import replay as replay_lib
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -37,7 +38,7 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=190)
     args = parser.parse_args()
 
-    spec = td3.TD3Spec(24, 4, (-1.0,) * 4, (1.0,) * 4, width=args.width)
+    spec = td3.TD3Spec.from_config(AlgorithmConfig(hidden_width=args.width), 24, 4, (-1.0,) * 4, (1.0,) * 4)
     state = td3.init(spec, jax.random.PRNGKey(0))
     before = status("VmRSS")
     replay = replay_lib.empty(args.capacity, 24, 4)  # as training allocates it: every page written

@@ -26,15 +26,11 @@ import datetime
 import os
 import platform
 import shutil
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
+POLICIES = Path(__file__).resolve().parent.parent / "td3walker" / "policies"
 CARD_SEED = 2_000_000
 SELECT_SEED = 3_000_000
-THRESHOLDS = (250, 280, 300)
 
 
 def step_window(text: str) -> tuple[int, int]:
@@ -60,24 +56,20 @@ def machine() -> str:
     return f"{os.cpu_count()} cores ({cpu}), no GPU, Python {platform.python_version()}"
 
 
-def first_row_reaching(evals: list[dict], threshold: float) -> dict | None:
-    """The first evaluation with mean >= threshold, if any."""
-    return next((row for row in evals if row["mean"] >= threshold), None)
-
-
-def first_reaching(evals: list[dict], threshold: float) -> str:
-    row = first_row_reaching(evals, threshold)
-    if row is None:
+def first_reaching(milestone) -> str:
+    """A report milestone (td3walker report) as the card says it."""
+    if milestone.env_steps is None:
         return "none"
-    return (f"{int(row['env_steps'])} env steps, {int(row['episodes'])} episodes, "
-            f"{row['wall_seconds']:.0f} s ({row['wall_seconds'] / 3600:.2f} h)")
+    return (f"{milestone.env_steps} env steps, {milestone.episodes} episodes, {milestone.wall_seconds:.0f} s "
+            f"({milestone.wall_seconds / 3600:.2f} h)")
 
 
 def main() -> None:
     import td3walker
-    from td3walker.logs import read_csv
-    from td3walker.policy import eval_policy_path
+    from td3walker.logs import read_run
+    from td3walker.outcomes import evaluate_by_outcome
     from td3walker.plots import plot_runs
+    from td3walker.policy import eval_policy_path
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dir", type=Path)
@@ -90,7 +82,7 @@ def main() -> None:
     parser.add_argument("--select-episodes", type=int, default=50)
     parser.add_argument("--average", type=step_window, metavar="FROM:TO",
                         help="ship the weight average of the policies evaluated from env step FROM to TO")
-    parser.add_argument("--out-dir", type=Path, default=ROOT / "td3walker" / "policies",
+    parser.add_argument("--out-dir", type=Path, default=POLICIES,
                         help="where the policy, card and curve go (default: the package's policies)")
     args = parser.parse_args()
 
@@ -100,8 +92,7 @@ def main() -> None:
         parser.error("--average and --select choose the policy in two different ways: give one")
     window = args.average
     run = args.run_dir
-    evals = read_csv(run / "evaluations.csv")
-    episodes = read_csv(run / "episodes.csv")
+    episodes, evals = read_run(run)
     chosen = run / "best.safetensors"
     selection = ""
     if args.select:
@@ -129,7 +120,10 @@ def main() -> None:
     at = next((row for row in evals if row["env_steps"] == policy.metadata.get("steps_trained")), None)
     if at is None:
         parser.error(f"{chosen}: its step ({policy.metadata.get('steps_trained')}) is not in {run / 'evaluations.csv'}")
-    result = td3walker.evaluate(policy, policy.env_id, episodes=args.episodes, seed=CARD_SEED)
+    result, outcomes = evaluate_by_outcome(policy, policy.env_id, args.episodes, CARD_SEED)
+    outcome_rows = "\n".join(f"| {row.outcome} | {row.episodes} | {row.share:.0%} | "
+                             f"{'-' if row.mean_return is None else f'{row.mean_return:.1f}'} | "
+                             f"{'-' if row.mean_length is None else f'{row.mean_length:.0f}'} |" for row in outcomes)
 
     if window:
         steps = policy.metadata["averaged_steps"]
@@ -145,7 +139,8 @@ def main() -> None:
     plot_runs([run], folder / f"{args.name}.png", labels=[args.name], title=f"{policy.env_id}: training of the shipped policy")
     last = episodes[-1]
     final = td3walker.load_policy(run / "policy.safetensors").metadata
-    firsts = "\n".join(f"- first evaluation >= {t}: " + first_reaching(evals, t) for t in THRESHOLDS)
+    firsts = "\n".join(f"- first evaluation >= {m.threshold:g}: " + first_reaching(m)
+                       for m in td3walker.report(run).milestones)
     card = f"""# {args.name}: TD3 policy for {policy.env_id}
 
 Deterministic actor (numpy) trained by td3walker. Load it with
@@ -160,7 +155,13 @@ Deterministic actor (numpy) trained by td3walker. Load it with
 |---|---|---|---|---|---|
 | {result.mean:.1f} +- {result.std:.1f} | {result.min:.1f} | {result.max:.1f} | {result.fall_rate:.0%} | {result.goal_rate:.0%} | {result.mean_length:.0f} |
 
-Reproduce: `td3walker evaluate {policy.env_id} --episodes {args.episodes} --seed {CARD_SEED}`
+How the episodes ended:
+
+| outcome | episodes | share | mean return | mean length |
+|---|---|---|---|---|
+{outcome_rows}
+
+Reproduce: `td3walker evaluate {policy.env_id} --episodes {args.episodes} --seed {CARD_SEED} --by-outcome`
 
 ## Training
 

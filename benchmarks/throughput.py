@@ -128,8 +128,10 @@ def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 
 
     from td3walker import replay as replay_lib
     from td3walker import td3
+    from td3walker.config import AlgorithmConfig
 
-    spec = td3.TD3Spec(24, 4, (-1.0,) * 4, (1.0,) * 4, width=width, batch_size=batch_size, critic_layer_norm=layer_norm)
+    algorithm = AlgorithmConfig(hidden_width=width, batch_size=batch_size, critic_layer_norm=layer_norm)
+    spec = td3.TD3Spec.from_config(algorithm, 24, 4, (-1.0,) * 4, (1.0,) * 4)
     state = td3.init(spec, jax.random.PRNGKey(0))
     replay = replay_lib.empty(COMMON["buffer_size"], 24, 4)
     rng = np.random.default_rng(0)
@@ -139,13 +141,14 @@ def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 
     learn = td3.make_learn(spec, chunk)
     for _ in range(20):  # fill a little, and compile
         state, replay, metrics = learn(state, replay, data, chunk, 0)
-    state, replay, metrics = learn(state, replay, data, chunk, chunk)
+    groups = chunk // spec.policy_delay  # the chunk's updates, in groups of a delay's critic updates
+    state, replay, metrics = learn(state, replay, data, chunk, groups)
     jax.block_until_ready(metrics)
     start = time.perf_counter()
     for _ in range(n_chunks):
-        state, replay, metrics = learn(state, replay, data, chunk, chunk)
+        state, replay, metrics = learn(state, replay, data, chunk, groups)
     jax.block_until_ready(metrics)
-    seconds = (time.perf_counter() - start) / (n_chunks * chunk)
+    seconds = (time.perf_counter() - start) / (n_chunks * groups * spec.policy_delay)
 
     batch = replay_lib.sample(replay, jax.random.PRNGKey(1), spec.batch_size)
 

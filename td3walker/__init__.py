@@ -12,12 +12,16 @@ The public API:
   (``"BipedalWalker-v3"``) for the policy shipped in the package.
 - ``average(run_dir, from_step=0, to_step=None) -> Policy``: the weight average of the
   policies a run evaluated in that window of env steps.
+- ``compare(policies, env_id=None, episodes=100, seed=0)``: policies on the same episodes,
+  each with its paired difference to the first.
+- ``report(run_dir, thresholds=None)``: when a run first reached each score, and how it held.
 - ``Policy``: ``policy(obs)`` gives float32 actions, numpy only.
 """
 
-from td3walker.api import average, branch, evaluate, load_policy, resume, train
+from td3walker.api import average, branch, compare, evaluate, load_policy, report, resume, train
 from td3walker.config import TD3Config
 from td3walker.policy import Policy
 
-__all__ = ["TD3Config", "train", "resume", "branch", "evaluate", "load_policy", "average", "Policy"]
+__all__ = ["TD3Config", "train", "resume", "branch", "evaluate", "load_policy", "average", "compare", "report",
+           "Policy"]
 __version__ = "0.1.0"

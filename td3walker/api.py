@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from td3walker.config import DEFAULT_PRESET, TD3Config
-from td3walker.errors import PolicyFileError
+from td3walker.errors import PolicyFileError, TD3WalkerError
 from td3walker.evaluate import EvalResult, evaluate_policy
 from td3walker.policy import BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies, load_policy_file
 
@@ -96,3 +96,23 @@ def evaluate(policy: Policy | str | Path, env_id: str | None = None, episodes: i
     if not isinstance(policy, Policy):
         policy = load_policy(policy)
     return evaluate_policy(policy, env_id, episodes, seed, video)
+
+
+def compare(policies: list[str | Path], env_id: str | None = None, episodes: int = 100, seed: int = 0):
+    """Every policy on the same ``episodes`` fresh episodes (seeds ``seed`` and up), with each one's
+    paired difference to the first: a list of ``td3walker.comparison.Compared``. A policy is a file, a
+    run directory, an env id, or ``"RUN_DIR@FROM:TO"`` (that window of its evaluated policies, averaged)."""
+    from td3walker.comparison import compare as compare_policies
+
+    if episodes < 1:
+        raise TD3WalkerError(f"episodes must be >= 1, got {episodes}", argument="episodes")
+    return compare_policies([str(p) for p in policies], env_id, episodes, seed)
+
+
+def report(run_dir: str | Path, thresholds: list[float] | None = None, snapshots: bool = False):
+    """When the run first evaluated at or above each threshold (default on the walkers: 250, 280,
+    300) and how well it held it: a ``td3walker.reports.RunReport``. ``snapshots``: also on its
+    snapshots, played on its own evaluation episodes."""
+    from td3walker.reports import report_run
+
+    return report_run(run_dir, thresholds, snapshots)

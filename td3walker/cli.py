@@ -74,6 +74,30 @@ def build_parser() -> argparse.ArgumentParser:
                           help="episode i is reset with seed SEED+i (default: 0)")
     evaluate.add_argument("--json", action="store_true", help="print the result as one JSON object")
     evaluate.add_argument("--video", metavar="FILE", help="also record the first episode (.mp4 or .gif)")
+    evaluate.add_argument("--by-outcome", action="store_true",
+                          help="also say how the episodes ended: goal, time limit, or a fall at a stump, stairs, "
+                          "a pit or on open ground, with the mean return and length of each (BipedalWalker)")
+
+    compare = sub.add_parser("compare", help="play several policies on the same episodes",
+                             description="Play every policy on the same fresh episodes (episode i reset with seed "
+                             "SEED+i) and give each one's paired difference to the first, with its standard error.")
+    compare.add_argument("policies", nargs="+", metavar="POLICY",
+                         help="policy file, run directory, env id (its shipped policy), or RUN_DIR@FROM:TO "
+                         "(the average of the policies the run evaluated from env step FROM to TO)")
+    compare.add_argument("--env", metavar="ID", help="gymnasium env id (default: the first policy's own)")
+    compare.add_argument("--episodes", type=_positive_int, default=100, help="episodes (default: 100)")
+    compare.add_argument("--seed", type=_non_negative_int, default=0, help="the first episode's seed (default: 0)")
+    compare.add_argument("--json", action="store_true", help="print one JSON object per policy")
+
+    report = sub.add_parser("report", help="when runs first reached a score, and how well they held it",
+                            description="Per run: env steps, episodes and wall time to the first evaluation >= each "
+                            "threshold, the share of later evaluations >= it and the worst of them; best and final.")
+    report.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    report.add_argument("--threshold", type=float, action="append", metavar="X",
+                        help="score that counts as reached (repeatable; default on the walkers: 250, 280, 300)")
+    report.add_argument("--snapshots", action="store_true",
+                        help="also play the runs' snapshots (training.snapshot_every) on their own evaluation episodes")
+    report.add_argument("--markdown", action="store_true", help="a markdown table")
 
     demo = sub.add_parser("demo", help="watch a shipped policy walk",
                           description="Play the shipped policy for one episode and write a video of it.")
@@ -154,15 +178,60 @@ def cmd_evaluate(args) -> int:
     from td3walker.api import evaluate, load_policy, policy_path
 
     path = policy_path(args.policy)
-    result = evaluate(load_policy(path), args.env, args.episodes, args.seed, video=args.video)
+    policy = load_policy(path)
+    if args.by_outcome:
+        if args.video:
+            raise TD3WalkerError("--by-outcome and --video: one at a time")
+        from td3walker.outcomes import evaluate_by_outcome
+
+        result, outcomes = evaluate_by_outcome(policy, args.env or policy.env_id, args.episodes, args.seed)
+    else:
+        result, outcomes = evaluate(policy, args.env, args.episodes, args.seed, video=args.video), None
     if args.video:
         print(f"video of episode 1: {args.video}", file=sys.stderr)
     if args.json:
-        print(json.dumps(dict(result.summary(), policy=str(path))))
+        by_outcome = {} if outcomes is None else {"by_outcome": [row.__dict__ for row in outcomes]}
+        print(json.dumps(dict(result.summary(), policy=str(path), **by_outcome)))
         return 0
     print(f"{path}  on {result.env_id}, {result.episodes} episodes (seeds {args.seed}..{args.seed + result.episodes - 1})")
     print(f"  return  mean {result.mean:.1f}  std {result.std:.1f}  min {result.min:.1f}  max {result.max:.1f}")
     print(f"  falls {result.fall_rate:.0%}  goals {result.goal_rate:.0%}  mean length {result.mean_length:.0f}")
+    if outcomes is not None:
+        print(f"\n  {'outcome':<18}{'episodes':>9}{'share':>7}{'mean return':>13}{'mean length':>13}")
+        for row in outcomes:
+            mean = "-" if row.mean_return is None else f"{row.mean_return:.1f}"
+            length = "-" if row.mean_length is None else f"{row.mean_length:.0f}"
+            print(f"  {row.outcome:<18}{row.episodes:>9}{row.share:>7.0%}{mean:>13}{length:>13}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from td3walker.api import compare
+
+    compared = compare(args.policies, args.env, args.episodes, args.seed)
+    if args.json:
+        for row in compared:
+            print(json.dumps(row.summary()))
+        return 0
+    first = compared[0].result
+    print(f"{first.env_id}, {first.episodes} episodes (seeds {args.seed}..{args.seed + first.episodes - 1}), "
+          f"each policy on the same ones")
+    width = max(len(row.name) for row in compared)
+    print(f"{'policy':<{width}}  {'mean +- std':>15}  {'min':>7}  {'falls':>5}  {'goals':>5}  minus the first (paired)")
+    for row in compared:
+        r = row.result
+        paired = "-" if row.difference is None else \
+            f"{row.difference:+.1f}" + ("" if row.stderr is None else f" +- {row.stderr:.1f}")
+        print(f"{row.name:<{width}}  {f'{r.mean:.1f} +- {r.std:.1f}':>15}  {r.min:>7.1f}  {r.fall_rate:>5.0%}  "
+              f"{r.goal_rate:>5.0%}  {paired}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from td3walker.api import report
+    from td3walker.reports import render
+
+    print(render([report(run, args.threshold, args.snapshots) for run in args.runs], args.markdown))
     return 0
 
 
@@ -252,8 +321,8 @@ def cmd_presets(args) -> int:
     return 0
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "demo": cmd_demo, "plot": cmd_plot,
-            "average": cmd_average, "presets": cmd_presets}
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "compare": cmd_compare, "report": cmd_report,
+            "demo": cmd_demo, "plot": cmd_plot, "average": cmd_average, "presets": cmd_presets}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -48,6 +48,32 @@ def read_csv(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
+def is_run_dir(path: Path) -> bool:
+    return (Path(path) / "episodes.csv").is_file()
+
+
+def read_run(run_dir: str | Path) -> tuple[list[dict[str, float]], list[dict[str, float]]]:
+    """A run's logs as (episode rows, evaluation rows), numbers as floats: the one loader every
+    report, plot and table reads runs with. A TD3WalkerError names what is missing or unreadable."""
+    from td3walker.errors import TD3WalkerError
+
+    run_dir = Path(run_dir)
+    if not is_run_dir(run_dir):
+        raise TD3WalkerError(f"{run_dir} is not a run directory (no episodes.csv)")
+    evals_csv = run_dir / "evaluations.csv"
+    try:
+        episodes = read_csv(run_dir / "episodes.csv")
+        evals = read_csv(evals_csv) if evals_csv.is_file() else []
+    except (ValueError, KeyError, TypeError) as exc:  # TypeError: a row cut short
+        raise TD3WalkerError(f"{run_dir}: unreadable CSV ({exc})") from None
+    for name, rows, columns in (("episodes.csv", episodes, ("episode", "env_steps", "return")),
+                                ("evaluations.csv", evals, ("episodes", "env_steps", "mean"))):
+        missing = [column for column in columns if rows and column not in rows[0]]
+        if missing:
+            raise TD3WalkerError(f"{run_dir / name}: unreadable CSV (no column {', '.join(map(repr, missing))})")
+    return episodes, evals
+
+
 class RunLogger:
     """The run directory's ``episodes.csv``, ``evaluations.csv`` and ``tb/`` events."""
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from td3walker.errors import TD3WalkerError
-from td3walker.logs import read_csv
+from td3walker.logs import is_run_dir, read_run
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
@@ -16,31 +16,6 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     cumsum = np.cumsum(np.insert(values, 0, 0.0))
     counts = np.minimum(np.arange(1, len(values) + 1), window)
     return (cumsum[1:] - cumsum[np.arange(1, len(values) + 1) - counts]) / counts
-
-
-EPISODE_COLUMNS = ("episode", "env_steps", "return")  # what a curve needs from each CSV
-EVALUATION_COLUMNS = ("episodes", "env_steps", "mean")
-
-
-def is_run_dir(path: Path) -> bool:
-    return (path / "episodes.csv").is_file()
-
-
-def load_run_curves(run_dir: Path) -> tuple[list[dict], list[dict]]:
-    if not is_run_dir(run_dir):
-        raise TD3WalkerError(f"{run_dir} is not a run directory (no episodes.csv)")
-    evals_csv = run_dir / "evaluations.csv"
-    try:
-        episodes = read_csv(run_dir / "episodes.csv")
-        evals = read_csv(evals_csv) if evals_csv.is_file() else []
-    except (ValueError, KeyError, TypeError) as exc:  # TypeError: a row cut short
-        raise TD3WalkerError(f"{run_dir}: unreadable CSV ({exc})") from None
-    for name, rows, columns in (("episodes.csv", episodes, EPISODE_COLUMNS),
-                                ("evaluations.csv", evals, EVALUATION_COLUMNS)):
-        missing = [column for column in columns if rows and column not in rows[0]]
-        if missing:
-            raise TD3WalkerError(f"{run_dir / name}: unreadable CSV (no column {', '.join(map(repr, missing))})")
-    return episodes, evals
 
 
 def run_dirs_to_plot(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
@@ -71,7 +46,7 @@ def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | N
         raise TD3WalkerError(f"plot file must end in .png, got '{out.name}'")
     if not out.parent.is_dir():
         raise TD3WalkerError(f"cannot write the plot {out}: no folder {out.parent}")
-    curves = [load_run_curves(Path(run_dir)) for run_dir in run_dirs]
+    curves = [read_run(Path(run_dir)) for run_dir in run_dirs]
     if not any(episodes for episodes, _ in curves):
         raise TD3WalkerError(f"nothing to plot: no finished episode in {', '.join(map(str, run_dirs))}")
     labels = labels or [Path(d).name for d in run_dirs]

@@ -40,7 +40,7 @@ def test_round_trip_restores_every_array(tmp_path):
     for a, b in zip(replay, restored_replay):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert restored_loop == loop
-    assert int(restored.updates) == 5 and int(restored.actor_updates) == 2
+    assert int(restored.updates) == 6 and int(restored.actor_updates) == 3
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):

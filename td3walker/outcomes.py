@@ -1,0 +1,77 @@
+"""How episodes ended: the goal, the time limit, or a fall, and where on the course it fell.
+
+gymnasium's hardcore course has three kinds of obstacle, each built from static boxes: a
+stump (a square box of 1 or 2 terrain steps), stairs (3-4 boxes 4 steps wide and 1 high) and
+a pit (two walls 1 step wide and 4 deep). A fall is put down to the nearest obstacle box whose
+span along the course is within ``reach`` terrain steps of the hull, else to open ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP
+
+from td3walker.envs import is_bipedal_walker
+from td3walker.errors import TD3WalkerError
+from td3walker.evaluate import EvalResult, run_episodes
+
+OBSTACLE_COLOR = (255, 255, 255)  # gymnasium's fill for stump, stair and pit-wall boxes
+OUTCOMES = ("goal", "time limit", "fall: stump", "fall: stairs", "fall: pit", "fall: open ground")
+REACH = 4.0  # terrain steps from the hull to the obstacle a fall is put down to
+
+
+def obstacles(walker) -> list[tuple[str, float, float]]:
+    """(kind, x_min, x_max) of every obstacle box of the env's current course."""
+    found = []
+    for body in walker.terrain:
+        if tuple(body.color1) != OBSTACLE_COLOR:
+            continue
+        xs, ys = zip(*body.fixtures[0].shape.vertices)
+        width, height = (max(xs) - min(xs)) / TERRAIN_STEP, (max(ys) - min(ys)) / TERRAIN_STEP
+        kind = "pit" if height > 3.5 else "stairs" if width > 3.5 else "stump"
+        found.append((kind, min(xs), max(xs)))
+    return found
+
+
+def where_it_fell(walker, reach: float = REACH) -> str:
+    x = walker.hull.position[0]
+    best, best_distance = "open ground", reach * TERRAIN_STEP
+    for kind, x_min, x_max in obstacles(walker):
+        distance = max(x_min - x, x - x_max, 0.0)
+        if distance <= best_distance:
+            best, best_distance = kind, distance
+    return best
+
+
+@dataclass(frozen=True)
+class OutcomeRow:
+    outcome: str
+    episodes: int
+    share: float
+    mean_return: float | None
+    mean_length: float | None
+
+
+def evaluate_by_outcome(policy, env_id: str, episodes: int, seed: int) -> tuple[EvalResult, list[OutcomeRow]]:
+    """Play the episodes as ``evaluate`` does and say how each ended (a BipedalWalker only)."""
+    place: dict[int, str] = {}
+
+    def record(i: int, env) -> None:
+        if not is_bipedal_walker(env):
+            raise TD3WalkerError(f"--by-outcome reads a BipedalWalker's course, not '{env_id}'")
+        place[i] = where_it_fell(env.unwrapped)
+
+    result = run_episodes(policy, env_id, episodes, seed, policy=policy, on_episode_end=record)
+    kinds = [f"fall: {place[i]}" if fell else "goal" if goal else "time limit"
+             for i, (fell, goal) in enumerate(zip(result.fell, result.reached_goal))]
+    rows = []
+    for outcome in OUTCOMES:
+        chosen = [i for i, kind in enumerate(kinds) if kind == outcome]
+        returns = [result.returns[i] for i in chosen]
+        lengths = [result.lengths[i] for i in chosen]
+        rows.append(OutcomeRow(outcome, len(chosen), len(chosen) / result.episodes,
+                               float(np.mean(returns)) if chosen else None,
+                               float(np.mean(lengths)) if chosen else None))
+    return result, rows

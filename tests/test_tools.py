@@ -1,0 +1,138 @@
+"""The product tools: compare, evaluate --by-outcome and report, against independent computations."""
+
+import json
+import math
+import statistics
+
+import numpy as np
+import pytest
+
+import td3walker
+from td3walker.cli import main
+from td3walker.logs import read_csv
+
+from test_policy import random_policy, write_run_policies
+
+
+def test_compare_plays_every_policy_on_the_same_episodes_with_the_paired_difference(tmp_path, capsys):
+    policies = [random_policy(np.random.default_rng(seed)) for seed in (1, 2)]
+    paths = [p.save(tmp_path / f"p{i}.safetensors", env_id="BipedalWalker-v3") for i, p in enumerate(policies)]
+    compared = td3walker.compare(paths, episodes=4, seed=50)
+    singles = [td3walker.evaluate(p, "BipedalWalker-v3", episodes=4, seed=50) for p in policies]
+    assert [c.result.returns for c in compared] == [s.returns for s in singles]  # the same episodes
+    diffs = [b - a for a, b in zip(singles[0].returns, singles[1].returns)]
+    assert compared[0].difference is None
+    assert compared[1].difference == pytest.approx(statistics.mean(diffs))
+    assert compared[1].stderr == pytest.approx(statistics.stdev(diffs) / math.sqrt(4))
+    assert main(["compare", *map(str, paths), "--episodes", "4", "--seed", "50", "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["mean"] for r in rows] == pytest.approx([s.mean for s in singles])
+    assert rows[1]["difference"] == pytest.approx(statistics.mean(diffs))
+
+
+def test_compare_takes_a_window_of_a_runs_evaluated_policies_averaged(tmp_path, capsys):
+    run = tmp_path / "run"
+    members = write_run_policies(run, np.random.default_rng(3), (1000, 2000, 3000))
+    from td3walker.comparison import resolve
+
+    name, averaged = resolve(f"{run}@2000:3000")
+    assert "average of 2" in name
+    expected = (members[2000].layers[0]["w"].astype(np.float64) + members[3000].layers[0]["w"]) / 2
+    np.testing.assert_allclose(averaged.layers[0]["w"], expected, rtol=1e-6)
+    assert main(["compare", "BipedalWalker-v3", f"{run}@2000:3000", "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert f"{run}@2000:3000 (average of 2)" in out
+    for bad, message in ((f"{run}@2000", "RUN_DIR@FROM:TO"), (f"{tmp_path}/none@1:2", "no run directory"),
+                         (f"{run}@5000:6000", "no evaluated policy from step 5000")):
+        assert main(["compare", bad]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_evaluate_by_outcome_counts_every_episode_as_evaluate_does(capsys):
+    assert main(["evaluate", "BipedalWalkerHardcore-v3", "--episodes", "4", "--seed", "12000000", "--by-outcome",
+                 "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    expected = td3walker.evaluate("BipedalWalkerHardcore-v3", episodes=4, seed=12_000_000)
+    assert got["mean"] == pytest.approx(expected.mean)
+    rows = {row["outcome"]: row for row in got["by_outcome"]}
+    assert sum(row["episodes"] for row in rows.values()) == 4
+    assert rows["goal"]["episodes"] == sum(expected.reached_goal)
+    falls = sum(row["episodes"] for name, row in rows.items() if name.startswith("fall"))
+    assert falls == sum(expected.fell)
+    total = sum(row["mean_return"] * row["episodes"] for row in rows.values() if row["episodes"])
+    assert total / 4 == pytest.approx(expected.mean)
+
+
+def test_outcomes_tell_the_obstacles_apart():
+    from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP
+
+    from td3walker.envs import make_env
+    from td3walker.outcomes import obstacles
+
+    env = make_env("BipedalWalkerHardcore-v3")
+    env.reset(seed=12_000_000)
+    found = obstacles(env.unwrapped)
+    widths = {kind: {round((x_max - x_min) / TERRAIN_STEP) for k, x_min, x_max in found if k == kind}
+              for kind in ("stump", "stairs", "pit")}
+    assert widths == {"stump": {1, 2}, "stairs": {4}, "pit": {1}}
+    assert sum(k == "pit" for k, _, _ in found) % 2 == 0  # a pit has two walls
+
+
+def test_by_outcome_refuses_an_env_without_a_course(tmp_path, capsys):
+    path = random_policy(np.random.default_rng(4), obs=3, act=1).save(tmp_path / "p.safetensors", env_id="Pendulum-v1")
+    assert main(["evaluate", str(path), "--episodes", "1", "--by-outcome"]) == 2
+    assert "--by-outcome reads a BipedalWalker's course, not 'Pendulum-v1'" in capsys.readouterr().err
+
+
+def fake_run(run_dir, means, steps=None):
+    """A run directory's config and logs: evaluations of ``means`` every 1000 env steps."""
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.toml").write_text(td3walker.TD3Config.preset("walker").to_toml())
+    steps = steps or [1000 * (i + 1) for i in range(len(means))]
+    (run_dir / "evaluations.csv").write_text(
+        "env_steps,episodes,mean,std,min,max,fall_rate,goal_rate,mean_length,wall_seconds\n"
+        + "".join(f"{s},{s // 500},{m},1,0,0,0,0,0,{s / 100}\n" for s, m in zip(steps, means)))
+    (run_dir / "episodes.csv").write_text(
+        "episode,env_steps,return,training_return,length,fell,reached_goal,sigma,wall_seconds\n"
+        + "".join(f"{e},{e * 250},0,0,250,0,0,0.1,{e}\n" for e in range(1, 4 * len(means) + 1)))
+
+
+def test_report_gives_the_first_evaluation_at_each_threshold_and_how_it_held(tmp_path, capsys):
+    fake_run(tmp_path / "run", [100.0, 260.0, 301.0, 240.0, 305.0, 310.0])
+    report = td3walker.report(tmp_path / "run")
+    firsts = {m.threshold: m for m in report.milestones}
+    assert firsts[250].env_steps == 2000 and firsts[250].episodes == 8 and firsts[250].wall_seconds == 20.0
+    assert firsts[280].env_steps == 3000 and firsts[300].env_steps == 3000
+    assert firsts[300].later_share == pytest.approx(2 / 3) and firsts[300].later_worst == 240.0
+    assert firsts[250].later_share == pytest.approx(3 / 4)
+    assert (report.best, report.best_at, report.final) == (310.0, 6000, 310.0)
+    assert main(["report", str(tmp_path / "run"), "--threshold", "305", "--markdown"]) == 0
+    out = capsys.readouterr().out
+    assert f"| {tmp_path / 'run'} | >= 305 | 5,000 | 20 | 50 s | 100% | 310.0 |" in out
+    assert main(["report", str(tmp_path / "run"), "--threshold", "400"]) == 0
+    out = capsys.readouterr().out
+    assert ">= 400" in out and "never" in out
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+
+
+def test_report_snapshots_plays_each_on_the_runs_own_evaluation_episodes(tmp_path):
+    config = td3walker.TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"},
+        "algorithm": {"hidden_width": 16, "learning_starts": 300, "batch_size": 32},
+        "training": {"total_steps": 1000, "eval_every": 500, "eval_episodes": 2, "checkpoint_every": 0,
+                     "snapshot_every": 250, "seed": 3},
+    })
+    td3walker.train(config, tmp_path / "run", tensorboard=False)
+    report = td3walker.report(tmp_path / "run", thresholds=[-2000.0], snapshots=True)
+    rows = {int(row["env_steps"]): row for row in read_csv(tmp_path / "run" / "snapshot-evaluations.csv")}
+    assert list(rows) == [256, 500, 756, 1000]  # chunks of 64 from 0, cut at the evaluations
+    own = {int(row["env_steps"]): row for row in read_csv(tmp_path / "run" / "evaluations.csv")}
+    for step in (500, 1000):  # the same policy on the same episodes as the run's own evaluation (CSV: 6 digits)
+        assert rows[step]["mean"] == pytest.approx(own[step]["mean"], rel=1e-5)
+    assert report.snapshot_milestones[0].env_steps == 256  # Pendulum scores above -2000 from the start
+    # a second report plays nothing again
+    before = (tmp_path / "run" / "snapshot-evaluations.csv").read_text()
+    td3walker.report(tmp_path / "run", thresholds=[-2000.0], snapshots=True)
+    assert (tmp_path / "run" / "snapshot-evaluations.csv").read_text() == before
