@@ -34,6 +34,13 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
     return resume_loop(run_dir, total_steps, progress, tensorboard)
 
 
+def restart(run_dir: str | Path, progress: bool = False, tensorboard: bool = True) -> RunResult:
+    """Start again, from its config, a run that was stopped before its first checkpoint."""
+    from td3walker.loop import restart as restart_loop
+
+    return restart_loop(run_dir, progress, tensorboard)
+
+
 def branch(source: str | Path, run_dir: str | Path, changes: dict[str, object] | None = None,
            config_file: str | Path | None = None, progress: bool = False, tensorboard: bool = True) -> RunResult:
     """Continue ``source`` from its last checkpoint in the new directory ``run_dir`` with some

@@ -1,15 +1,17 @@
 """Full training state on disk: learner (networks, targets, optimiser moments, RNG key,
 counters), replay buffer, and the loop's own state as JSON metadata.
 
-One safetensors file per checkpoint, written to a temporary name and renamed into place,
-so a crash or a kill during a write leaves the previous checkpoint whole. Nothing is
-pickled: arrays are named by their pytree path, metadata is JSON.
+One safetensors file per checkpoint, written durably to a temporary name and renamed into
+place (``files.write_atomic``). The checkpoint before it is kept as
+``checkpoint-previous.safetensors`` until the new one is on disk, and a resume falls back to it,
+saying so, when the newest is missing or unreadable. Nothing is pickled: arrays are named by
+their pytree path, metadata is JSON.
 """
 
 from __future__ import annotations
 
 import json
-import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -17,12 +19,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from td3walker import files
 from td3walker import replay as replay_lib
 from td3walker.errors import CheckpointError
 from td3walker.td3 import LearnerState
 
 FORMAT = "td3walker-checkpoint-1"
 CHECKPOINT_NAME = "checkpoint.safetensors"
+PREVIOUS_NAME = "checkpoint-previous.safetensors"  # the one before, until the newest is durable
 
 
 def _named_leaves(tree) -> dict[str, np.ndarray]:
@@ -32,10 +36,9 @@ def _named_leaves(tree) -> dict[str, np.ndarray]:
 
 def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[str, Any],
          loop_arrays: dict[str, np.ndarray] | None = None) -> Path:
-    """Write the checkpoint atomically. The replay buffer is stored only up to its fill;
-    ``loop_arrays`` are the loop's own arrays (stored as ``loop.NAME``)."""
-    from safetensors.numpy import save_file
-
+    """Write the checkpoint durably and atomically, keeping the one before it beside it. The
+    replay buffer is stored only up to its fill; ``loop_arrays`` are the loop's own arrays
+    (stored as ``loop.NAME``)."""
     tensors = {f"learner{name}": value for name, value in _named_leaves(state).items()}
     for name, value in (loop_arrays or {}).items():
         tensors[f"loop.{name}"] = np.asarray(value)
@@ -45,10 +48,23 @@ def save(path: Path, state: LearnerState, replay: replay_lib.Replay, loop: dict[
     # C order without a copy where it already is (the buffer is a view of the learner's arrays)
     tensors = {k: v if v.flags.c_contiguous else np.array(v, order="C") for k, v in tensors.items()}
     meta = {"format": FORMAT, "replay_capacity": int(replay.reward.shape[0]), "loop": loop}
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata={"td3walker": json.dumps(meta)})
-    os.replace(tmp, path)
-    return path
+    return files.write_safetensors(path, tensors, {"td3walker": json.dumps(meta)},
+                                   keep_previous=path.with_name(PREVIOUS_NAME))
+
+
+def usable(path: Path) -> Path:
+    """The checkpoint to resume from: ``path``, or the one kept before it when ``path`` is missing
+    or unreadable (a power loss mid-write), said on stderr; a CheckpointError if neither reads."""
+    try:
+        _read(path, with_arrays=False)
+        return path
+    except CheckpointError as newest:
+        previous = path.with_name(PREVIOUS_NAME)
+        if not previous.is_file():
+            raise
+        _read(previous, with_arrays=False)
+        print(f"td3walker: {newest}; using the checkpoint before it, {previous}", file=sys.stderr)
+        return previous
 
 
 def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerState, replay_lib.Replay, dict, dict]:

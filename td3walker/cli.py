@@ -43,10 +43,7 @@ def _int_at_least(minimum: int):
 _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="td3walker", description="TD3 for BipedalWalker: train, evaluate, watch.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+def _add_train(sub) -> None:
     train = sub.add_parser("train", help="train a policy", description="Train TD3. Settings apply in order: "
                            "--preset, then --config, then each --set, then --seed/--steps/--eval-every.")
     train.add_argument("--preset", help="preset name (default: walker; see `td3walker presets`)")
@@ -62,8 +59,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="continue this run from its last checkpoint (only --steps may change it); "
                        "with --run-dir, continue it there instead, where --config, --set, --steps and "
                        "--eval-every may change its settings (a branch; RUN_DIR is left as it is)")
+    train.add_argument("--restart", metavar="RUN_DIR",
+                       help="start again, from its config.toml, a run stopped before its first checkpoint")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
 
+
+def _add_evaluate(sub) -> None:
     evaluate = sub.add_parser("evaluate", help="evaluate a policy on the true reward",
                               description="Deterministic evaluation on the unmodified env and its true reward.")
     evaluate.add_argument("policy", metavar="POLICY",
@@ -78,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
                           help="also say how the episodes ended: goal, time limit, or a fall at a stump, stairs, "
                           "a pit or on open ground, with the mean return and length of each (BipedalWalker)")
 
+
+def _add_compare(sub) -> None:
     compare = sub.add_parser("compare", help="play several policies on the same episodes",
                              description="Play every policy on the same fresh episodes (episode i reset with seed "
                              "SEED+i) and give each one's paired difference to the first, with its standard error.")
@@ -89,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--seed", type=_non_negative_int, default=0, help="the first episode's seed (default: 0)")
     compare.add_argument("--json", action="store_true", help="print one JSON object per policy")
 
+
+def _add_report(sub) -> None:
     report = sub.add_parser("report", help="when runs first reached a score, and how well they held it",
                             description="Per run: env steps, episodes and wall time to the first evaluation >= each "
                             "threshold, the share of later evaluations >= it and the worst of them; best and final.")
@@ -99,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also play the runs' snapshots (training.snapshot_every) on their own evaluation episodes")
     report.add_argument("--markdown", action="store_true", help="a markdown table")
 
+
+def _add_demo(sub) -> None:
     demo = sub.add_parser("demo", help="watch a shipped policy walk",
                           description="Play the shipped policy for one episode and write a video of it.")
     demo.add_argument("--env", metavar="ID", help="BipedalWalker-v3 or BipedalWalkerHardcore-v3 "
@@ -107,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", metavar="FILE", help="video file, .mp4 or .gif (default: ENV-demo.mp4)")
     demo.add_argument("--seed", type=_non_negative_int, default=0, help="episode seed (default: 0)")
 
+
+def _add_plot(sub) -> None:
     plot = sub.add_parser("plot", help="plot learning curves of runs",
                           description="Training return per episode with its moving average and the evaluations.")
     plot.add_argument("runs", nargs="+", metavar="RUN_DIR")
@@ -115,6 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--window", type=_positive_int, default=100, help="moving-average window (default: 100)")
     plot.add_argument("--title", help="plot title")
 
+
+def _add_average(sub) -> None:
     average = sub.add_parser("average", help="average the policies a run evaluated",
                              description="Write the weight average of the policies RUN_DIR evaluated during training "
                              "(RUN_DIR/eval-policies/) from --from-step to --to-step: stochastic weight averaging.")
@@ -125,14 +136,38 @@ def build_parser() -> argparse.ArgumentParser:
     average.add_argument("--out", metavar="FILE", help="policy file to write (default: "
                          "RUN_DIR/average-FROM-TO.safetensors, the first and last steps averaged)")
 
+
+def _add_presets(sub) -> None:
     sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="td3walker", description="TD3 for BipedalWalker: train, evaluate, watch.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    _add_train(sub)
+    _add_evaluate(sub)
+    _add_compare(sub)
+    _add_report(sub)
+    _add_demo(sub)
+    _add_plot(sub)
+    _add_average(sub)
+    _add_presets(sub)
     return parser
 
 
 def cmd_train(args) -> int:
-    from td3walker.api import branch, resume, train
+    from td3walker.api import branch, restart, resume, train
     from td3walker.config import DEFAULT_PRESET, TD3Config, parse_override
 
+    if args.restart:
+        given = [flag for flag, value in (("--resume", args.resume), ("--preset", args.preset), ("--config", args.config),
+                                          ("--set", args.overrides), ("--seed", args.seed), ("--steps", args.steps),
+                                          ("--eval-every", args.eval_every), ("--run-dir", args.run_dir))
+                 if value not in (None, [])]
+        if given:
+            raise TD3WalkerError(f"--restart starts a run again as it was configured; drop {', '.join(given)}")
+        return _report(restart(args.restart, progress=not args.quiet))
     if args.resume:
         # a run keeps its preset and seed; a branch (--run-dir NEW_DIR) may change the rest
         fixed = [flag for flag, value in (("--preset", args.preset), ("--seed", args.seed)) if value is not None]

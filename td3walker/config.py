@@ -94,8 +94,8 @@ class TrainingConfig:
     # is unchanged; an evaluation cuts a chunk, so a finer eval_every would change the run)
     snapshot_every: int = 0
     # threads of JAX's CPU backend, where the learner computes (0: JAX's choice, one per core;
-    # see threads.py). Takes effect when td3walker starts JAX (a run at width 120 was bit for bit
-    # the same with 1 and 2 threads).
+    # see threads.py). Takes effect when td3walker starts JAX (at width 120, 1 and 2 threads gave the
+    # same run bit for bit).
     learner_threads: int = 0
     preset: str = ""  # name of the preset this config came from, for the record
 

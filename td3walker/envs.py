@@ -95,9 +95,11 @@ class TerminalOnFallOnly(gym.Wrapper):
 def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, terminal_on_fall_only: bool = False,
              render_mode: str | None = None) -> gym.Env:
     """Build a gymnasium env; with the defaults it is the unmodified task (true reward)."""
+    if not isinstance(env_id, str) or env_id.count(":") > 1:
+        raise EnvError(f"unknown or unusable env id {env_id!r}: expected a registered id, or module:EnvId")
     try:
         env = gym.make(env_id, render_mode=render_mode)
-    except (gym.error.Error, ImportError) as exc:  # ImportError: 'module:Env' ids import their module
+    except (gym.error.Error, ImportError, ValueError) as exc:  # ImportError: 'module:Env' ids import their module
         raise EnvError(f"unknown or unusable env id '{env_id}': {exc}") from None
     if not isinstance(env.action_space, gym.spaces.Box) or not isinstance(env.observation_space, gym.spaces.Box) \
             or len(env.observation_space.shape) != 1:

@@ -43,3 +43,7 @@ class CheckpointError(TD3WalkerError):
 
 class TrainingDiverged(TD3WalkerError):
     """The learner's weights became NaN or infinite (usually too high learning rates)."""
+
+
+class StorageError(TD3WalkerError):
+    """A file could not be written: a full disk, a read-only file system, no permission."""

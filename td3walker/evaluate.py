@@ -91,7 +91,11 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, episodes:
             while not done:
                 if on_frame is not None and i == 0:
                     on_frame(length, env)
-                obs, _, terminated, truncated, info = env.step(act(obs))
+                action = act(obs)
+                if not np.isfinite(action).all():  # NaN would reach the physics engine and crash it
+                    raise PolicyFileError(f"the policy gave a non-finite action in episode {i} (seed {seed + i}), "
+                                          f"step {length}: its weights are corrupt")
+                obs, _, terminated, truncated, info = env.step(action)
                 total += info["true_reward"]
                 length += 1
                 done = terminated or truncated

@@ -53,6 +53,15 @@ class Evaluator:
         if self.pending is not None and self.pending[0].done():
             self.finish(counters)
 
+    def wait(self, stop_waiting: Callable[[], bool]) -> bool:
+        """Wait for the evaluation in flight until it is done (True) or ``stop_waiting()`` (False;
+        it goes on running, still to be collected)."""
+        while self.pending is not None and not self.pending[0].done():
+            if stop_waiting():
+                return False
+            wait([self.pending[0]], timeout=0.1)
+        return True
+
     def finish(self, counters: Counters, skip: Callable[[], bool] = lambda: False) -> None:
         """Wait for the evaluation in flight, if any (unless ``skip()`` turns true), then log
         it, keep its policy and update the best and average policies."""

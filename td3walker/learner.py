@@ -105,6 +105,13 @@ class Learner:
                                    f"{env_steps} (try a lower algorithm.actor_lr or critic_lr)")
 
     # -- checkpoint ---------------------------------------------------------------------
+    def checkpoint_bytes(self, env_steps: int) -> int:
+        """About the size of the next checkpoint after ``env_steps``: the buffer as filled by then, the learner."""
+        t, a = self.config.training, self.config.algorithm
+        rows = min(a.replay_size, env_steps + (t.checkpoint_every or t.total_steps))
+        learner = sum(np.asarray(leaf).nbytes for leaf in jax.tree_util.tree_leaves(self.state))
+        return rows * (2 * self.spec.obs_dim + self.spec.act_dim + 2) * 4 + learner
+
     def actors(self) -> tuple[Layers, Layers | None]:
         """The exploring actor and the moving average, as references (cheap at every chunk)."""
         return self.exploring, self.ema

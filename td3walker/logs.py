@@ -1,13 +1,21 @@
 """Training metrics: one CSV row per episode, one per evaluation, and TensorBoard events.
 
-Every row is flushed as it is written, so a crash loses nothing that was logged.
+Every row is flushed as it is written, so a crash loses nothing that was logged. TensorBoard
+events are written in the training thread with tensorboardX's own event writer (not its
+background thread, which hangs the run when the disk fills); a failed write raises
+``StorageError``.
 """
 
 from __future__ import annotations
 
 import csv
+import time
 from pathlib import Path
 from typing import Any
+
+from td3walker.errors import StorageError
+
+TB_FLUSH_SECONDS = 10
 
 EPISODE_FIELDS = ("episode", "env_steps", "return", "training_return", "length", "fell", "reached_goal",
                   "sigma", "wall_seconds")
@@ -28,11 +36,51 @@ class CsvLog:
             self._file.flush()
 
     def write(self, row: dict[str, Any]) -> None:
-        self._writer.writerow({k: _fmt(row[k]) for k in self.fields})
-        self._file.flush()
+        try:
+            self._writer.writerow({k: _fmt(row[k]) for k in self.fields})
+            self._file.flush()
+        except OSError as exc:
+            raise StorageError(f"cannot write {self._file.name}: {exc.strerror or exc}") from None
 
     def close(self) -> None:
-        self._file.close()
+        try:
+            self._file.close()
+        except OSError:  # a full disk: what could be written was, row by row
+            pass
+
+
+class TensorBoardLog:
+    """Scalars as TensorBoard events in ``folder``, written synchronously and flushed every few seconds."""
+
+    def __init__(self, folder: Path):
+        from tensorboardX.event_file_writer import EventsWriter
+
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            self._writer = EventsWriter(str(folder / "events"))
+        except OSError as exc:
+            raise StorageError(f"cannot write TensorBoard events in {folder}: {exc.strerror or exc}") from None
+        self.folder, self._flushed = folder, time.monotonic()
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        from tensorboardX.proto import event_pb2
+        from tensorboardX.summary import scalar
+
+        try:
+            for name, value in values.items():
+                self._writer.write_event(event_pb2.Event(wall_time=time.time(), step=int(step),
+                                                         summary=scalar(name, float(value))))
+            if time.monotonic() - self._flushed > TB_FLUSH_SECONDS:
+                self._writer.flush()
+                self._flushed = time.monotonic()
+        except OSError as exc:
+            raise StorageError(f"cannot write TensorBoard events in {self.folder}: {exc.strerror or exc}") from None
+
+    def close(self) -> None:
+        try:
+            self._writer.close()
+        except OSError:
+            pass
 
 
 def _fmt(value: Any) -> Any:
@@ -80,11 +128,7 @@ class RunLogger:
     def __init__(self, run_dir: Path, tensorboard: bool = True):
         self.episodes = CsvLog(run_dir / "episodes.csv", EPISODE_FIELDS)
         self.evaluations = CsvLog(run_dir / "evaluations.csv", EVAL_FIELDS)
-        self._tb = None
-        if tensorboard:
-            from tensorboardX import SummaryWriter
-
-            self._tb = SummaryWriter(str(run_dir / "tb"), flush_secs=10)
+        self._tb = TensorBoardLog(run_dir / "tb") if tensorboard else None
 
     def episode(self, row: dict[str, Any]) -> None:
         self.episodes.write(row)
@@ -99,8 +143,7 @@ class RunLogger:
 
     def scalars(self, step: int, values: dict[str, float]) -> None:
         if self._tb is not None:
-            for name, value in values.items():
-                self._tb.add_scalar(name, float(value), int(step))
+            self._tb.scalars(step, values)
 
     def close(self) -> None:
         self.episodes.close()

@@ -16,6 +16,7 @@ them too, as of the start of the chunk in hand, so that a resume stays exact.
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +28,7 @@ from td3walker import checkpoint
 from td3walker.collect import Collector
 from td3walker.config import TD3Config
 from td3walker.counters import Counters
-from td3walker.errors import ARG, CheckpointError, TD3WalkerError, TrainingDiverged
+from td3walker.errors import ARG, ARG_RESUME, CheckpointError, TD3WalkerError, TrainingDiverged
 from td3walker.evaluate import EvalResult
 from td3walker.evaluator import Evaluator, run_clock
 from td3walker.learner import Learner
@@ -91,6 +92,7 @@ class Training:
         self.evaluator = Evaluator(run_dir, self.clock)
         self.stop = StopFlag()
         self.chunk_start: ChunkStart | None = None  # while a chunk is in hand: where a crash rolls back to
+        self.saved: tuple | None = None  # (env steps, best evaluation) of the checkpoint last written
 
     def mark_chunk_start(self) -> None:
         counters = dataclasses.replace(self.counters, wall_seconds=self.clock())
@@ -126,9 +128,17 @@ class Training:
         self.evaluator.start(self.output_policy(), self.counters)
 
     def save_checkpoint(self, wait_for_evaluation: bool = True) -> None:
-        if wait_for_evaluation:  # its result (the best score) belongs to the state being saved
-            self.evaluator.finish(self.counters, self.skip_waiting)
+        """Write the checkpoint, after the evaluation in flight (its best score belongs to it), unless
+        a stop signal comes first: a container's stop gives seconds, so then the checkpoint goes first."""
+        if wait_for_evaluation and self.evaluator.pending is not None:
+            if self.evaluator.wait(lambda: self.stop.signal is not None):
+                self.evaluator.finish(self.counters, self.skip_waiting)
+            else:
+                print(f"td3walker: stopping; the checkpoint is written first, before the evaluation at step "
+                      f"{self.evaluator.pending[2]}", flush=True)
         self.learner.check_finite(self.counters.env_steps)
+        if self.chunk_start is None and self.saved == (self.counters.env_steps, self.counters.best_eval):
+            return  # written already as it is
         if self.chunk_start is None:
             self.mark_chunk_start()
             at, self.chunk_start = self.chunk_start, None
@@ -138,6 +148,7 @@ class Training:
         arrays["episode_actions"] = np.array(at.episode_actions, np.float32).reshape(-1, self.collector.act_dim)
         self.run_dir.write_checkpoint(self.learner.state, self.learner.replay, {**at.counters.to_dict(), **at.episode},
                                       arrays)
+        self.saved = (at.counters.env_steps, at.counters.best_eval)
 
     def save_all(self) -> None:
         self.save_checkpoint()
@@ -290,6 +301,7 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
         learner = Learner(config, collector.obs_dim, collector.act_dim, collector.low, collector.high)
         collector.reset(seed=config.training.seed)
         directory = RunDir.create(path, config, tensorboard)
+        directory.check_room(learner.checkpoint_bytes(0))
     except BaseException:
         collector.close()
         raise
@@ -300,10 +312,11 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
            tensorboard: bool = True) -> RunResult:
     """Continue a run from its last checkpoint exactly where it stopped (``total_steps``
     may raise the run's budget)."""
-    directory = RunDir.open(Path(run_dir))  # locked before the logs are cut back
+    directory = RunDir.open(Path(run_dir))  # locked before anything is read or cut back
     collector = None
     try:
-        config, done = directory.config, directory.read_loop_state()["env_steps"]
+        path = directory.resumable_checkpoint()
+        config, done = directory.config, checkpoint.read_loop_state(path)["env_steps"]
         if total_steps is None and done >= config.training.total_steps:
             raise TD3WalkerError(f"{run_dir} has already trained its {done} env steps: raise its budget with "
                                  f"{ARG}", argument="total_steps")
@@ -314,8 +327,9 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
             config = config.override("training.total_steps", total_steps)
         collector = Collector(config)
         learner = Learner(config, collector.obs_dim, collector.act_dim, collector.low, collector.high)
-        state, replay, loop, arrays = directory.read_checkpoint(learner.state, config.algorithm.replay_size)
-        source = str(directory.checkpoint_path)
+        directory.check_room(learner.checkpoint_bytes(done))
+        state, replay, loop, arrays = checkpoint.load(path, learner.state, config.algorithm.replay_size)
+        source = str(path)
         counters = Counters.from_dict(loop, source)
         missing = [f"loop.{name}" for name in ("episode_actions", "actor.0.w") if name not in arrays]
         if missing:
@@ -333,6 +347,23 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
     return run(Training(directory, collector, learner, counters), progress)
 
 
+def restart(run_dir: str | Path, progress: bool = False, tensorboard: bool = True) -> RunResult:
+    """Start again, from its config, a run that stopped before its first checkpoint (its logs go)."""
+    path = Path(run_dir)
+    directory = RunDir.open(path)  # not while another process trains in it
+    try:
+        if directory.checkpoint_path.exists() or (path / checkpoint.PREVIOUS_NAME).exists():
+            raise TD3WalkerError(f"{path} has a checkpoint: continue it with {ARG_RESUME} {path}")
+        config = directory.config
+        for entry in path.iterdir():
+            if entry.name not in (".lock",):
+                shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+    finally:
+        directory.close()
+    (path / ".lock").unlink(missing_ok=True)
+    return train(config, path, progress, tensorboard)
+
+
 def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, object]] | None = None,
            config_file: str | Path | None = None, progress: bool = False, tensorboard: bool = True) -> RunResult:
     """Continue the run in ``source`` from its last checkpoint in a new directory ``run_dir``,
@@ -344,7 +375,7 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
     source, run_dir = Path(source), Path(run_dir)
     if not (source / CONFIG_NAME).is_file():
         raise CheckpointError(f"{source} is not a run directory (no {CONFIG_NAME})")
-    at = checkpoint.read_loop_state(source / checkpoint.CHECKPOINT_NAME)
+    at = checkpoint.read_loop_state(checkpoint.usable(source / checkpoint.CHECKPOINT_NAME))
     if run_dir.resolve() == source.resolve() or run_dir.resolve().is_relative_to(source.resolve()):
         raise TD3WalkerError(f"{ARG} {run_dir} is {source} or inside it: a branch starts in a new directory",
                              argument="run_dir")

@@ -8,14 +8,13 @@ score). Loading never unpickles anything; acting needs numpy only.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from td3walker.errors import PolicyFileError
+from td3walker.errors import PolicyFileError, StorageError
 
 FORMAT = "td3walker-policy-1"
 POLICY_NAME = "policy.safetensors"  # a run directory's final policy
@@ -71,18 +70,18 @@ class Policy:
 
     # -- file format ----------------------------------------------------------------
     def save(self, path: str | Path, **metadata: Any) -> Path:
-        """Write atomically (temporary file, then rename); extra keyword args join the metadata."""
-        from safetensors.numpy import save_file
+        """Write durably and atomically (``files.write_atomic``); extra keyword args join the metadata."""
+        from td3walker.files import write_safetensors
 
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StorageError(f"cannot write {path}: {exc.strerror or exc}") from None
         meta = dict(self.metadata, **metadata, format=FORMAT, obs_dim=self.obs_dim, act_dim=self.act_dim,
                     hidden_sizes=[l["w"].shape[1] for l in self.layers[:-1]],
                     action_low=self.action_low.tolist(), action_high=self.action_high.tolist())
-        tensors = layer_tensors(self.layers)
-        tmp = path.with_name(path.name + ".tmp")
-        save_file(tensors, str(tmp), metadata={METADATA_KEY: json.dumps(meta)})
-        os.replace(tmp, path)
+        write_safetensors(path, layer_tensors(self.layers), {METADATA_KEY: json.dumps(meta)})
         self.metadata = {k: v for k, v in meta.items() if k not in _DERIVED}
         return path
 
@@ -157,6 +156,18 @@ def _check_shapes(path: Path, policy: Policy, meta: dict[str, Any]) -> None:
                               f"no longer has (policies of the observation alone, 1, still load)")
     if policy.action_low.shape != (policy.act_dim,) or policy.action_high.shape != (policy.act_dim,):
         raise PolicyFileError(f"{path}: action bounds do not match the action size {policy.act_dim}")
+    for i, layer in enumerate(policy.layers):
+        for name in ("w", "b"):
+            if not np.isfinite(layer[name]).all():
+                raise PolicyFileError(f"{path}: corrupt policy (layer {i} has a weight that is NaN or infinite)")
+    if not (np.isfinite(policy.action_low).all() and np.isfinite(policy.action_high).all()) \
+            or (policy.action_low > policy.action_high).any():
+        raise PolicyFileError(f"{path}: corrupt policy (its action bounds are not finite, or low > high)")
+    env_id = meta.get("env_id")
+    if env_id is not None and (not isinstance(env_id, str) or ":" in env_id):
+        # gymnasium imports the module of a 'module:Env' id: a file must never make it run code
+        raise PolicyFileError(f"{path}: its env id {env_id!r} names a module to import; a policy file may only "
+                              f"name a registered env (give one with --env)")
 
 
 def average_policies(policies: Sequence[Policy]) -> Policy:

@@ -16,9 +16,9 @@ import shutil
 from datetime import datetime
 from pathlib import Path
 
-from td3walker import checkpoint
+from td3walker import checkpoint, files
 from td3walker.config import TD3Config
-from td3walker.errors import ARG, ARG_RESUME, CheckpointError, TD3WalkerError
+from td3walker.errors import ARG, ARG_RESUME, CheckpointError, StorageError, TD3WalkerError
 from td3walker.logs import RunLogger
 from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, SNAPSHOTS, Policy,
                               average_evaluated_policies, eval_policy_path, evaluated_policy_files, load_policy_file,
@@ -62,7 +62,7 @@ class RunDir:
             path.mkdir(parents=True, exist_ok=True)
             lock = lock_run_dir(path)
             try:
-                (path / CONFIG_NAME).write_text(config.to_toml())
+                files.write_text(path / CONFIG_NAME, config.to_toml())
             except BaseException:
                 lock.close()
                 raise
@@ -82,7 +82,7 @@ class RunDir:
 
     def set_budget(self, total_steps: int) -> None:
         self.config = self.config.override("training.total_steps", total_steps)
-        (self.path / CONFIG_NAME).write_text(self.config.to_toml())
+        files.write_text(self.path / CONFIG_NAME, self.config.to_toml())
 
     def close(self) -> None:
         if self.logger is not None:
@@ -118,20 +118,29 @@ class RunDir:
         """average.safetensors: the weight average of the policies evaluated from ``from_step`` on."""
         average_evaluated_policies(self.path, from_step).save(self.path / AVERAGE_NAME)
 
-    def read_loop_state(self) -> dict:
-        return checkpoint.read_loop_state(self.checkpoint_path)
+    def resumable_checkpoint(self) -> Path:
+        """The checkpoint a resume starts from (the one before the newest if that is unreadable)."""
+        if not self.checkpoint_path.exists() and not (self.path / checkpoint.PREVIOUS_NAME).exists():
+            raise CheckpointError(f"{self.path} has no checkpoint: it was stopped before its first one. Start it "
+                                  f"again from its config with `td3walker train --restart {self.path}`, or remove it")
+        return checkpoint.usable(self.checkpoint_path)
 
     def write_checkpoint(self, state, replay, loop: dict, arrays: dict) -> None:
         checkpoint.save(self.checkpoint_path, state, replay, loop, arrays)
 
-    def read_checkpoint(self, template, capacity: int):
-        """(learner state, replay, the loop's JSON, the loop's arrays): see ``checkpoint.load``."""
-        return checkpoint.load(self.checkpoint_path, template, capacity)
+    def check_room(self, bytes_needed: int) -> None:
+        """Fail now, not at the next checkpoint, when the disk cannot hold that checkpoint."""
+        free = files.free_bytes(self.path)
+        if free is not None and free < bytes_needed:
+            raise StorageError(f"{self.path}: {free / 2**20:,.0f} MiB free on its disk, but its next checkpoint "
+                               f"needs about {bytes_needed / 2**20:,.0f} MiB: free some space, or move the run")
 
     # -- resume ---------------------------------------------------------------------------
     def cut_back(self, env_steps: int, tensorboard: bool = True) -> None:
         """Make the directory as it was at the checkpoint's ``env_steps``: drop the log rows and
         policies written after it, then open the logs to append."""
+        for orphan in files.remove_orphans(self.path):  # what a killed write left behind
+            print(f"td3walker: removed {orphan}, left by a write that was cut short", flush=True)
         truncate_logs(self.path, env_steps)
         roll_back_policies(self.path, env_steps, self.config.training.average_from)
         self.logger = RunLogger(self.path, tensorboard)
@@ -184,9 +193,7 @@ def truncate_logs(run_dir: Path, env_steps: int) -> None:
                 and int(cells[column]) <= env_steps
 
         kept = [lines[0]] + [line for line in lines[1:] if before_checkpoint(line)]
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text("".join(kept), newline="")
-        os.replace(tmp, path)
+        files.write_text(path, "".join(kept))
 
 
 def roll_back_policies(run_dir: Path, env_steps: int, average_from: int) -> None:
@@ -230,14 +237,17 @@ def copy_for_branch(source: Path, run_dir: Path, config: TD3Config, record: dict
     staging = run_dir.with_name(f".{run_dir.name}.branching")
     try:
         shutil.rmtree(staging, ignore_errors=True)
-        shutil.copytree(source, staging, ignore=shutil.ignore_patterns("tb", "*.tmp", LOCK_NAME))
-        at = checkpoint.read_loop_state(staging / checkpoint.CHECKPOINT_NAME)  # the checkpoint copied
-        (staging / CONFIG_NAME).write_text(config.to_toml())
+        def ignored(folder: str, names: list[str]) -> list[str]:  # events, temporaries and the lock stay
+            return files.ignore_temporaries(folder, names) + [n for n in names if n in ("tb", LOCK_NAME)]
+
+        shutil.copytree(source, staging, ignore=ignored)
+        at = checkpoint.read_loop_state(checkpoint.usable(staging / checkpoint.CHECKPOINT_NAME))  # as copied
+        files.write_text(staging / CONFIG_NAME, config.to_toml())
         record = {"source": record["source"], "env_steps": at["env_steps"], "episodes": at["episodes"],
                   "changed": record["changed"]}
         if (source / BRANCH_NAME).is_file():  # the source was itself a branch: keep the chain
             record["source_branch"] = json.loads((source / BRANCH_NAME).read_text())
-        (staging / BRANCH_NAME).write_text(json.dumps(record, indent=1) + "\n")
+        files.write_text(staging / BRANCH_NAME, json.dumps(record, indent=1) + "\n")
         if run_dir.exists():
             run_dir.rmdir()
         os.replace(staging, run_dir)

@@ -3,10 +3,9 @@
 JAX sizes its CPU thread pool from the cores the process may run on when its backend
 starts, and offers no other control (jax-ml/jax#1539). So the backend is started with the
 process pinned to ``n`` of its cores, and the pinning is undone right away: the pool keeps
-``n`` threads, while the env and the evaluations still run on every core. At width 120 one
-thread trained 13-22% more env steps per second than two on this project's 2-core machine
-(an update that small is not worth sharing, and the env keeps the other core); at width 256
-two were faster (benchmarks/RESULTS.md, "A cheaper layer norm and one learner thread").
+``n`` threads, while the env and the evaluations still run on every core. A small update
+(width 120) is not worth sharing between threads, and the env keeps the other core
+(measured: docs/tried.md).
 """
 
 from __future__ import annotations

@@ -57,7 +57,7 @@ def test_off_keeps_no_cache_and_a_directory_that_cannot_be_made_is_named_in_a_wa
     blocker.write_text("")
     hits, stderr = train(tmp_path / "bad", TD3WALKER_COMPILE_CACHE=str(blocker / "cache"))
     assert hits == 0
-    assert f"TD3WALKER_COMPILE_CACHE: cannot keep compiled programs in {blocker / 'cache'}" in stderr
+    assert f"TD3WALKER_COMPILE_CACHE={blocker / 'cache'}: cannot keep compiled programs in {blocker / 'cache'}" in stderr
     assert (tmp_path / "bad" / "policy.safetensors").exists()  # the run went on without a cache
 
 
