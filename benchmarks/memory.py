@@ -1,7 +1,7 @@
-"""Memory of a full replay buffer: resident size with 1M transitions at width 190, and the
-extra peak while a checkpoint of it is written.
+"""Memory of a full replay buffer: resident size with 1M transitions at width 190, the extra
+peak while a checkpoint of it is written, and what its fsync costs.
 
-    python benchmarks/memory.py [--capacity 1000000] [--width 190]
+    python benchmarks/memory.py [--capacity 1000000] [--width 190] [--folder DIR]
 
 The store is float32 (obs, action, reward, next_obs, terminal: 54 floats, 216 bytes a
 transition at 24 observations and 4 actions). The whole-run figure (the peak RSS of a real
@@ -11,12 +11,10 @@ transition at 24 observations and 4 actions). The whole-run figure (the peak RSS
 from __future__ import annotations
 
 import argparse
-import sys
+import os
 import tempfile
+import time
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 
 def status(field: str) -> int:
@@ -29,13 +27,15 @@ def main() -> None:
     import jax
     import numpy as np
 
-    from td3walker import checkpoint, td3
+    from td3walker import checkpoint, files, td3
     from td3walker.config import AlgorithmConfig
     from td3walker import replay as replay_lib
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--capacity", type=int, default=1_000_000)
     parser.add_argument("--width", type=int, default=190)
+    parser.add_argument("--folder", help="where the checkpoints are written (default: a temporary folder)")
+    parser.add_argument("--repeats", type=int, default=3, help="checkpoints timed each way")
     args = parser.parse_args()
 
     spec = td3.TD3Spec.from_config(AlgorithmConfig(hidden_width=args.width), 24, 4, (-1.0,) * 4, (1.0,) * 4)
@@ -47,13 +47,25 @@ def main() -> None:
     stored = sum(np.asarray(v).nbytes for v in replay) / 2**20
     held = status("VmRSS")
     Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to the current size
-    with tempfile.TemporaryDirectory() as folder:
+    with tempfile.TemporaryDirectory(dir=args.folder) as folder:
         checkpoint.save(Path(folder) / "c.safetensors", state, replay, {}, {})
         size = (Path(folder) / "c.safetensors").stat().st_size / 2**20
-    peak = status("VmHWM")
+        peak = status("VmHWM")
+        timings = {}
+        for label, fsync in (("with fsync", os.fsync), ("without fsync", lambda fd: None)):
+            files.os.fsync = fsync  # the one call that makes a write durable
+            seconds = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                checkpoint.save(Path(folder) / "c.safetensors", state, replay, {}, {})
+                seconds.append(time.perf_counter() - start)
+            timings[label] = min(seconds)
+        files.os.fsync = os.fsync
     print(f"replay of {args.capacity} transitions: {stored:.0f} MiB of arrays; process RSS {held} MiB "
           f"({held - before} MiB more than before it)")
     print(f"writing a checkpoint of it ({size:.0f} MiB file): peak RSS {peak} MiB, {peak - held} MiB above")
+    print(f"a checkpoint write, best of {args.repeats}: {timings['with fsync']:.2f} s with fsync, "
+          f"{timings['without fsync']:.2f} s without ({timings['with fsync'] - timings['without fsync']:+.2f} s)")
 
 
 if __name__ == "__main__":

@@ -123,3 +123,10 @@ def report(run_dir: str | Path, thresholds: list[float] | None = None, snapshots
     from td3walker.reports import report_run
 
     return report_run(run_dir, thresholds, snapshots)
+
+
+def export_onnx(policy: Policy | str | Path, path: str | Path) -> Path:
+    """Write ``policy`` (or the policy at that path, run directory or env id) as an ONNX model."""
+    from td3walker.export import export_onnx as write_onnx
+
+    return write_onnx(policy if isinstance(policy, Policy) else load_policy(policy), path)

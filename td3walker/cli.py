@@ -12,9 +12,11 @@ from td3walker.errors import TD3WalkerError
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 DEMO_ENV = "BipedalWalker-v3"  # what `td3walker demo` plays when told nothing
+ENDED = {"falls": "fell", "goals": "reached the goal", "crashes": "crashed", "landings": "landed"}  # the demo's words
 # the flag that gives each argument of the Python API, to name it in an error
 FLAGS = {"run_dir": "--run-dir", "resume": "--resume", "total_steps": "--steps", "episodes": "--episodes",
-         "from_step": "--from-step", "to_step": "--to-step", "out": "--out", "env_id": "--env", "seed": "--seed"}
+         "from_step": "--from-step", "to_step": "--to-step", "out": "--out", "env_id": "--env", "seed": "--seed",
+         "onnx": "--onnx"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,7 +48,10 @@ _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
 def _add_train(sub) -> None:
     train = sub.add_parser("train", help="train a policy", description="Train TD3. Settings apply in order: "
                            "--preset, then --config, then each --set, then --seed/--steps/--eval-every.")
-    train.add_argument("--preset", help="preset name (default: walker; see `td3walker presets`)")
+    train.add_argument("--preset", help="preset name (default: walker, or with --env the task's own preset, else "
+                       "td3: plain TD3; see `td3walker presets`)")
+    train.add_argument("--env", metavar="ID", help="the gymnasium task, short for --set env.id=ID (any Box task; "
+                       "its own preset unless --preset says another)")
     train.add_argument("--config", metavar="FILE.toml", help="TOML file merged over the preset")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="override one setting, e.g. --set algorithm.tau=0.01 (repeatable)")
@@ -137,6 +142,14 @@ def _add_average(sub) -> None:
                          "RUN_DIR/average-FROM-TO.safetensors, the first and last steps averaged)")
 
 
+def _add_export(sub) -> None:
+    export = sub.add_parser("export", help="write a policy as an ONNX model",
+                            description="Write the policy's actor as an ONNX model: input 'obs' (n, obs_dim) "
+                            "float32, output 'action' (n, act_dim) within the action bounds (needs td3walker[onnx]).")
+    export.add_argument("policy", metavar="POLICY", help="policy file, run directory, or an env id (its shipped policy)")
+    export.add_argument("--onnx", required=True, metavar="FILE.onnx", help="the model file to write")
+
+
 def _add_presets(sub) -> None:
     sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
 
@@ -152,16 +165,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_plot(sub)
     _add_average(sub)
+    _add_export(sub)
     _add_presets(sub)
     return parser
 
 
 def cmd_train(args) -> int:
     from td3walker.api import branch, restart, resume, train
-    from td3walker.config import DEFAULT_PRESET, TD3Config, parse_override
+    from td3walker.config import DEFAULT_PRESET, GENERIC_PRESET, TASK_PRESETS, TD3Config, parse_override
 
     if args.restart:
-        given = [flag for flag, value in (("--resume", args.resume), ("--preset", args.preset), ("--config", args.config),
+        given = [flag for flag, value in (("--resume", args.resume), ("--preset", args.preset), ("--env", args.env),
+                                          ("--config", args.config),
                                           ("--set", args.overrides), ("--seed", args.seed), ("--steps", args.steps),
                                           ("--eval-every", args.eval_every), ("--run-dir", args.run_dir))
                  if value not in (None, [])]
@@ -170,7 +185,8 @@ def cmd_train(args) -> int:
         return _report(restart(args.restart, progress=not args.quiet))
     if args.resume:
         # a run keeps its preset and seed; a branch (--run-dir NEW_DIR) may change the rest
-        fixed = [flag for flag, value in (("--preset", args.preset), ("--seed", args.seed)) if value is not None]
+        fixed = [flag for flag, value in (("--preset", args.preset), ("--env", args.env), ("--seed", args.seed))
+                 if value is not None]
         branchable = [flag for flag, value in (("--config", args.config), ("--set", args.overrides),
                                                ("--eval-every", args.eval_every)) if value not in (None, [])]
         if args.run_dir and fixed:
@@ -187,7 +203,12 @@ def cmd_train(args) -> int:
             raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(branchable)}, "
                                  f"or add --run-dir NEW_DIR to branch it with these settings")
         return _report(resume(args.resume, args.steps, progress=not args.quiet))
-    config = TD3Config.preset(args.preset or DEFAULT_PRESET)
+    if args.env is not None and args.preset is None:  # the task's own preset, else plain TD3
+        config = TD3Config.preset(TASK_PRESETS.get(args.env, GENERIC_PRESET))
+    else:
+        config = TD3Config.preset(args.preset or DEFAULT_PRESET)
+    if args.env is not None:
+        config = config.override("env.id", args.env)
     if args.config:
         config = TD3Config.from_toml(args.config, base=config)
     for text in args.overrides:
@@ -230,13 +251,30 @@ def cmd_evaluate(args) -> int:
         return 0
     print(f"{path}  on {result.env_id}, {result.episodes} episodes (seeds {args.seed}..{args.seed + result.episodes - 1})")
     print(f"  return  mean {result.mean:.1f}  std {result.std:.1f}  min {result.min:.1f}  max {result.max:.1f}")
-    print(f"  falls {result.fall_rate:.0%}  goals {result.goal_rate:.0%}  mean length {result.mean_length:.0f}")
+    print(f"  {_outcome_rates(result)}mean length {result.mean_length:.0f}")
     if outcomes is not None:
         print(f"\n  {'outcome':<18}{'episodes':>9}{'share':>7}{'mean return':>13}{'mean length':>13}")
         for row in outcomes:
             mean = "-" if row.mean_return is None else f"{row.mean_return:.1f}"
             length = "-" if row.mean_length is None else f"{row.mean_length:.0f}"
             print(f"  {row.outcome:<18}{row.episodes:>9}{row.share:>7.0%}{mean:>13}{length:>13}")
+    return 0
+
+
+def _outcome_rates(result) -> str:
+    """'falls 7%  goals 93%  ' (a lander's crashes and landings), or nothing on a task without them."""
+    if result.outcome_names is None:
+        return ""
+    failures, successes = result.outcome_names
+    return f"{failures} {result.fall_rate:.0%}  {successes} {result.goal_rate:.0%}  "
+
+
+def cmd_export(args) -> int:
+    from td3walker.api import export_onnx, load_policy, policy_path
+
+    path = policy_path(args.policy)
+    out = export_onnx(load_policy(path), args.onnx)
+    print(f"ONNX model of {path}: {out}  (input 'obs' (n, obs_dim) float32, output 'action' (n, act_dim))")
     return 0
 
 
@@ -284,7 +322,8 @@ def cmd_demo(args) -> int:
     out = args.out or f"{env_id.lower()}-demo.mp4"
     start = time.perf_counter()
     result = evaluate(policy, env_id, episodes=1, seed=args.seed, video=out)
-    outcome = "reached the goal" if result.goal_rate else "fell" if result.fall_rate else "ran out of time"
+    names = result.outcome_names or ("", "")
+    outcome = ENDED[names[1]] if result.goal_rate else ENDED[names[0]] if result.fall_rate else "ran out of time"
     print(f"{env_id}, seed {args.seed}: return {result.mean:.1f} in {result.mean_length:.0f} steps, {outcome}")
     print(f"video: {out}  ({time.perf_counter() - start:.1f} s to play and record; policy {path})")
     return 0
@@ -357,7 +396,7 @@ def cmd_presets(args) -> int:
 
 
 COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "compare": cmd_compare, "report": cmd_report,
-            "demo": cmd_demo, "plot": cmd_plot, "average": cmd_average, "presets": cmd_presets}
+            "demo": cmd_demo, "plot": cmd_plot, "average": cmd_average, "export": cmd_export, "presets": cmd_presets}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,12 @@ from td3walker.errors import ConfigError
 GYMNASIUM_FALL_REWARD = -100.0
 NOISE_SCHEDULES = ("constant", "linear", "exponential")
 DEFAULT_PRESET = "walker"  # what `td3walker train` trains when told nothing
+GENERIC_PRESET = "td3"  # plain TD3, for any Box task
+TASK_PRESETS = {  # the preset `td3walker train --env ID` picks for a task that has one
+    "BipedalWalker-v3": "walker",
+    "BipedalWalkerHardcore-v3": "hardcore-plus",
+    "LunarLanderContinuous-v3": "lunar",
+}
 # Switches measured no better on these tasks and removed, with the value that meant "off":
 # a file that sets one to it still loads, any other value is refused (results: docs/tried.md).
 REMOVED_KEYS = {

@@ -1,12 +1,20 @@
 """Environments: ``make_env`` and the paper's training-only wrappers.
 
-Every env td3walker builds is wrapped in ``EpisodeOutcome``, which reports on each step
-``info["fell"]``, ``info["reached_goal"]`` and ``info["true_reward"]`` (gymnasium's own
-reward, before any training wrapper changed it). The training wrappers sit on top:
+The paper's improvements are about a task's *failure*: BipedalWalker's fall and
+LunarLander's crash each end the episode with -100. td3walker reads failure and success from
+the env's own state, never from the reward, for the tasks it knows (``OUTCOMES``): a walker
+falls (its hull touches the ground, or it leaves the course backwards) or reaches the end of
+the course; a lander crashes (a body other than its legs touches the moon, or it flies off
+the screen) or comes to rest (its body sleeps). Every env td3walker builds is wrapped in
+``EpisodeOutcome``, which reports on each step ``info["fell"]`` (the failure),
+``info["reached_goal"]`` (the success) and ``info["true_reward"]`` (gymnasium's own reward,
+before any training wrapper changed it). The training wrappers sit on top:
 
-- ``TrainingReward``: the -100 a fall earns becomes ``fall_reward`` (the paper: -1).
-- ``TerminalOnFallOnly``: only a fall is terminal; reaching the goal ends the episode
-  as truncated, so the TD target bootstraps as it does at the time limit.
+- ``TrainingReward``: the -100 a failure earns becomes ``fall_reward`` (the paper: -1).
+- ``TerminalOnFallOnly``: only a failure is terminal; a success ends the episode as
+  truncated, so the TD target bootstraps as it does at the time limit.
+
+On other tasks they do not apply, and asking for them is an error.
 
 Every BipedalWalker env is also wrapped in ``FreshWorldEachEpisode``: each reset builds a new
 Box2D world, so an episode depends on its seed and actions only, not on the episodes played
@@ -21,6 +29,7 @@ import Box2D
 import gymnasium as gym
 import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_GRASS, TERRAIN_LENGTH, TERRAIN_STEP, BipedalWalker
+from gymnasium.envs.box2d.lunar_lander import LunarLander
 
 from td3walker.config import GYMNASIUM_FALL_REWARD
 from td3walker.errors import EnvError
@@ -30,6 +39,33 @@ GOAL_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP  # where gymnasium ends
 
 def is_bipedal_walker(env: gym.Env) -> bool:
     return isinstance(env.unwrapped, BipedalWalker)
+
+
+def walker_outcome(walker: BipedalWalker, obs) -> tuple[bool, bool]:
+    """(fell, reached the goal): gymnasium's own tests, from the walker's state."""
+    x = walker.hull.position[0]
+    fell = bool(walker.game_over or x < 0)
+    return fell, bool(not fell and x > GOAL_X)
+
+
+def lander_outcome(lander: LunarLander, obs) -> tuple[bool, bool]:
+    """(crashed, landed at rest): gymnasium's own tests, from the lander's state (a body at rest
+    ends the episode as a landing, even after a touch of its hull)."""
+    landed = not lander.lander.awake
+    return bool(not landed and (lander.game_over or abs(obs[0]) >= 1.0)), bool(landed)
+
+
+# the tasks whose failure and success td3walker reads: (their env class, the reader, the names of the two)
+OUTCOMES = ((BipedalWalker, walker_outcome, ("falls", "goals")),
+            (LunarLander, lander_outcome, ("crashes", "landings")))
+
+
+def outcome_reader(env: gym.Env):
+    """(reader, names) for a task td3walker knows the failure and success of, else None."""
+    for kind, reader, names in OUTCOMES:
+        if isinstance(env.unwrapped, kind):
+            return reader, names
+    return None
 
 
 class FreshWorldEachEpisode(gym.Wrapper):
@@ -51,27 +87,24 @@ class FreshWorldEachEpisode(gym.Wrapper):
 
 
 class EpisodeOutcome(gym.Wrapper):
-    """Says, on each step, whether the walker fell or reached the goal, and the true reward.
+    """Says, on each step, whether the task failed (``fell``) or succeeded (``reached_goal``),
+    read from the env's state (``OUTCOMES``), and the true reward. Tasks td3walker does not know
+    never fail or succeed."""
 
-    A fall is gymnasium's own test (hull touched the ground, or the walker left the course
-    backwards), read from the env's state rather than guessed from the reward. Envs other
-    than BipedalWalker never fall or reach a goal.
-    """
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        known = outcome_reader(env)
+        self._read = known[0] if known else None
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        fell = reached_goal = False
-        if is_bipedal_walker(self.env):
-            walker = self.env.unwrapped
-            x = walker.hull.position[0]
-            fell = bool(walker.game_over or x < 0)
-            reached_goal = bool(not fell and x > GOAL_X)
+        fell, reached_goal = self._read(self.env.unwrapped, obs) if self._read else (False, False)
         info = dict(info, fell=fell, reached_goal=reached_goal, true_reward=float(reward))
         return obs, reward, terminated, truncated, info
 
 
 class TrainingReward(gym.Wrapper):
-    """A falling step earns ``fall_reward`` instead of gymnasium's -100."""
+    """A failing step earns ``fall_reward`` instead of gymnasium's -100."""
 
     def __init__(self, env: gym.Env, fall_reward: float):
         super().__init__(env)
@@ -83,7 +116,7 @@ class TrainingReward(gym.Wrapper):
 
 
 class TerminalOnFallOnly(gym.Wrapper):
-    """Only a fall is terminal; any other end of an episode becomes truncated."""
+    """Only a failure is terminal; any other end of an episode becomes truncated."""
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -106,9 +139,11 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, termina
         env.close()
         raise EnvError(f"env '{env_id}' needs continuous (Box) actions and flat Box observations for TD3")
     modified = fall_reward != GYMNASIUM_FALL_REWARD or terminal_on_fall_only
-    if modified and not is_bipedal_walker(env):
+    if modified and outcome_reader(env) is None:
         env.close()
-        raise EnvError(f"env.fall_reward and env.terminal_on_fall_only apply to BipedalWalker only, not '{env_id}'")
+        raise EnvError(f"env.fall_reward and env.terminal_on_fall_only need a task whose failure td3walker knows "
+                       f"(BipedalWalker's fall, LunarLander's crash), not '{env_id}': train it with --preset td3, "
+                       f"plain TD3")
     if is_bipedal_walker(env):
         env = FreshWorldEachEpisode(env)
     env = EpisodeOutcome(env)

@@ -8,7 +8,7 @@ from typing import Callable
 
 import numpy as np
 
-from td3walker.envs import env_sizes, make_env
+from td3walker.envs import env_sizes, make_env, outcome_reader
 from td3walker.errors import PolicyFileError, TD3WalkerError
 
 # Seeds of periodic evaluations during training: far from the training env's seed.
@@ -26,8 +26,9 @@ class EvalResult:
     seed: int
     returns: tuple[float, ...]
     lengths: tuple[int, ...]
-    fell: tuple[bool, ...]
-    reached_goal: tuple[bool, ...]
+    fell: tuple[bool, ...]  # the task's failure: a walker's fall, a lander's crash
+    reached_goal: tuple[bool, ...]  # its success: the end of the course, a landing at rest
+    outcome_names: tuple[str, str] | None = ("falls", "goals")  # what they are called (None: the task has neither)
 
     @property
     def episodes(self) -> int:
@@ -62,9 +63,9 @@ class EvalResult:
         return float(np.mean(self.lengths))
 
     def summary(self) -> dict:
+        rates = {} if self.outcome_names is None else {"fall_rate": self.fall_rate, "goal_rate": self.goal_rate}
         return {"env_id": self.env_id, "episodes": self.episodes, "seed": self.seed, "mean": self.mean,
-                "std": self.std, "min": self.min, "max": self.max, "fall_rate": self.fall_rate,
-                "goal_rate": self.goal_rate, "mean_length": self.mean_length}
+                "std": self.std, "min": self.min, "max": self.max, **rates, "mean_length": self.mean_length}
 
 
 def check_policy_fits(policy, env, env_id: str) -> None:
@@ -107,7 +108,9 @@ def run_episodes(act: Callable[[np.ndarray], np.ndarray], env_id: str, episodes:
             goal.append(info["reached_goal"])
             if on_episode_end is not None:
                 on_episode_end(i, env)
-        return EvalResult(env_id, seed, tuple(returns), tuple(lengths), tuple(fell), tuple(goal))
+        known = outcome_reader(env)
+        return EvalResult(env_id, seed, tuple(returns), tuple(lengths), tuple(fell), tuple(goal),
+                          known[1] if known else None)
     finally:
         env.close()
 

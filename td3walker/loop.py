@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -297,6 +298,10 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
     path = Path(run_dir) if run_dir is not None else default_run_dir(config)
     RunDir.check_new(path)
     collector = Collector(config)  # env, learner, buffer: before anything is written
+    if config.training.total_steps <= config.algorithm.learning_starts:
+        warnings.warn(f"training.total_steps {config.training.total_steps:,} is not above algorithm.learning_starts "
+                      f"{config.algorithm.learning_starts:,}: this run takes random actions only and learns nothing",
+                      UserWarning, stacklevel=3)
     try:
         learner = Learner(config, collector.obs_dim, collector.act_dim, collector.low, collector.high)
         collector.reset(seed=config.training.seed)

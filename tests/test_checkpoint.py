@@ -1,4 +1,5 @@
 import json
+import os
 
 import jax
 import numpy as np
@@ -7,7 +8,7 @@ import pytest
 from td3walker import checkpoint, td3
 from td3walker import replay as replay_lib
 from td3walker.config import AlgorithmConfig
-from td3walker.errors import CheckpointError
+from td3walker.errors import CheckpointError, StorageError
 
 
 def pendulum_spec(**algorithm):
@@ -78,10 +79,19 @@ def test_write_is_atomic(tmp_path, monkeypatch):
     path = checkpoint.save(tmp_path / "c.safetensors", state, replay, {"env_steps": 1})
     good = path.read_bytes()
 
-    def crash(*args, **kwargs):
-        raise OSError("disk full")
+    real_fsync, calls = os.fsync, []
 
-    monkeypatch.setattr("safetensors.numpy.save_file", crash)
-    with pytest.raises(OSError):
+    def crash(fd):  # the disk fills as the new checkpoint's data is made durable
+        calls.append(fd)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("td3walker.files.os.fsync", crash)
+    with pytest.raises(StorageError, match=f"cannot write {path}: No space left on device"):
         checkpoint.save(path, state, replay, {"env_steps": 2})
-    assert path.read_bytes() == good  # the previous checkpoint is intact
+    monkeypatch.setattr("td3walker.files.os.fsync", real_fsync)
+    assert calls and path.read_bytes() == good  # the checkpoint before is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.safetensors"]  # and nothing half-written is left
+    # a write that succeeds keeps the one before beside it
+    checkpoint.save(path, state, replay, {"env_steps": 3})
+    assert (tmp_path / checkpoint.PREVIOUS_NAME).read_bytes() == good
+    assert checkpoint.read_loop_state(path)["env_steps"] == 3

@@ -95,7 +95,7 @@ def test_a_stop_signal_while_a_checkpoint_waits_for_an_evaluation_writes_it_with
     run = tmp_path / "run"
     proc = cli("train", "--config", str(tmp_path / "config.toml"), "--run-dir", str(run), "--quiet")
     episodes = run / "episodes.csv"
-    assert wait_for(lambda: episodes.exists() and "\n1000," in episodes.read_text())  # episode 5 ends at 1000
+    assert wait_for(lambda: episodes.exists() and "\n5,1000," in episodes.read_text())  # episode 5 ends at 1000
     time.sleep(1.0)  # the chunk is done; the checkpoint is waiting for the evaluation
     assert not (run / checkpoint.CHECKPOINT_NAME).exists()
     proc.send_signal(signal.SIGTERM)
@@ -216,7 +216,7 @@ def test_the_compile_cache_needs_a_home_and_refuses_a_directory_others_can_write
     had_root_cache = Path("/.cache/td3walker").exists()
     hits, stderr = train(tmp_path / "homeless", HOME="", XDG_CACHE_HOME="")
     assert hits == 0 and "the compile cache: no home directory" in stderr
-    assert "TD3WALKER_COMPILE_CACHE=" not in stderr  # not set, so not named as the cause
+    assert "TD3WALKER_COMPILE_CACHE=:" not in stderr and "TD3WALKER_COMPILE_CACHE:" not in stderr  # not set: not the cause
     assert had_root_cache or not Path("/.cache/td3walker").exists()
     loose = tmp_path / "loose"
     loose.mkdir()

@@ -51,6 +51,7 @@ def test_a_short_run_computes_what_the_code_before_the_redesign_computed(tmp_pat
     td3walker.train(config, tmp_path / "run")
     expected = json.loads((FIXTURES / fixture).read_text())
     got = fingerprint(tmp_path / "run")
+    got.pop("checkpoint-previous.safetensors", None)  # kept since the redesign: the checkpoint before the last
     assert len(got) == len(expected) and "checkpoint.safetensors" in got
     assert differences(expected, got, ignore=NOT_NUMBERS) == []
     # the comparison can fail: one changed row is found
