@@ -2,7 +2,7 @@
 
     python benchmarks/kill_probe.py [--kills 20] [--seed 0] [--out DIR]
 
-Trains a short Pendulum run (checkpoints every 500 env steps) while killing it with SIGKILL
+Trains a Pendulum run (checkpoints every 1,000 env steps) while killing it with SIGKILL
 at ``--kills`` random moments, resuming it after each; then trains the same config straight
 through. Prints, per kill, the env steps checkpointed before and after it and any temporary
 file left behind, and at the end whether the killed-and-resumed run's arrays equal the
@@ -31,11 +31,13 @@ def main() -> None:
     parser.add_argument("--kills", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="where the two runs go (default: a temporary folder)")
+    parser.add_argument("--min-seconds", type=float, default=10.0, help="earliest kill after a start")
+    parser.add_argument("--max-seconds", type=float, default=40.0, help="latest kill after a start")
     args = parser.parse_args()
     config = td3walker.TD3Config.from_dict({
         "env": {"id": "Pendulum-v1"},
-        "algorithm": {"hidden_width": 32, "learning_starts": 500, "batch_size": 64, "replay_size": 20_000},
-        "training": {"total_steps": 12_000, "eval_every": 1000, "eval_episodes": 2, "checkpoint_every": 500,
+        "algorithm": {"hidden_width": 256, "learning_starts": 1000, "replay_size": 50_000},
+        "training": {"total_steps": 40_000, "eval_every": 5000, "eval_episodes": 2, "checkpoint_every": 1000,
                      "chunk_size": 50},
     })
     folder = args.out or Path(tempfile.mkdtemp())
@@ -48,10 +50,12 @@ def main() -> None:
     print("| kill | after s | env steps logged at the kill | checkpointed | lost env steps | temporaries left |")
     print("|---|---|---|---|---|---|")
     for kill in range(1, args.kills + 1):
-        started = (run / checkpoint.CHECKPOINT_NAME).exists()
-        proc = subprocess.Popen(command + (["--resume", str(run)] if started else first),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        delay = rng.uniform(2.0, 8.0)
+        if (run / checkpoint.CHECKPOINT_NAME).exists():
+            how = ["--resume", str(run)]
+        else:  # killed before its first checkpoint, or not begun
+            how = ["--restart", str(run)] if run.exists() else first
+        proc = subprocess.Popen(command + how, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        delay = rng.uniform(args.min_seconds, args.max_seconds)
         time.sleep(delay)
         progress = 0
         if (run / "episodes.csv").exists():

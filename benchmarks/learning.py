@@ -230,23 +230,22 @@ def keep(run_dir: Path) -> None:
 
 
 def summarise(run_dir: Path) -> dict:
-    from td3walker.logs import read_csv
+    """The run's first evaluation >= 300 and how it held, as `td3walker report` computes it."""
+    from td3walker.logs import read_run
+    from td3walker.reports import milestones
 
-    evals = read_csv(run_dir / "evaluations.csv")
-    episodes = read_csv(run_dir / "episodes.csv")
-    solved = next((row for row in evals if row["mean"] >= 300), None)
-    later = [row for row in evals if solved and row["env_steps"] > solved["env_steps"]]
-    after = [row["mean"] >= 300 for row in later]
+    episodes, evals = read_run(run_dir)
+    (solved,) = milestones(evals, [300.0], episodes)
     return {
         "run": run_dir.name,
-        "steps_to_300": int(solved["env_steps"]) if solved else None,
-        "episodes_to_300": int(solved["episodes"]) if solved else None,
-        "seconds_to_300": solved["wall_seconds"] if solved else None,
+        "steps_to_300": solved.env_steps,
+        "episodes_to_300": solved.episodes,
+        "seconds_to_300": solved.wall_seconds,
         "best": max(row["mean"] for row in evals),
         "final": evals[-1]["mean"],
         "final_steps": int(evals[-1]["env_steps"]),
-        "stable_share": sum(after) / len(after) if after else None,
-        "worst_after": min(row["mean"] for row in later) if later else None,
+        "stable_share": solved.later_share,
+        "worst_after": solved.later_worst,
         "episodes": len(episodes),
     }
 

@@ -65,6 +65,29 @@ def test_presets_lists_each(capsys):
     fast = next(l for l in out.splitlines() if l.startswith("walker-fast "))
     assert "target rate 0.05" in fast and "over the 60,000 steps after learning starts" in fast
     assert "moving average of the actor over 1,280 steps" in fast
+    marked = [l.split()[0] for l in out.splitlines() if l.split() and l.split()[1:2] == ["*"]]
+    assert marked == ["walker"] and "* the default" in out  # the preset `td3walker train` takes
+    assert "LunarLanderContinuous-v3" in next(l for l in out.splitlines() if l.startswith("lunar "))
+
+
+def test_the_progress_bar_shows_the_latest_evaluation(tmp_path, monkeypatch):
+    """It showed the evaluation before last: an evaluation's result is now collected at the first
+    chunk end after it is done."""
+    from td3walker import loop
+
+    shown = []
+    real = loop.Training.postfix
+    monkeypatch.setattr(loop.Training, "postfix", lambda self: shown.append((self.counters.env_steps, real(self)))
+                        or shown[-1][1])
+    config = td3walker.TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"}, "algorithm": {"hidden_width": 16, "learning_starts": 300, "batch_size": 32},
+        "training": {"total_steps": 3000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 0}})
+    td3walker.train(config, tmp_path / "run", tensorboard=False)
+    evaluations = read_csv(tmp_path / "run" / "evaluations.csv")
+    last_shown = shown[-1][1]
+    assert f"eval {evaluations[-2]['mean']:.1f}" in last_shown or f"eval {evaluations[-1]['mean']:.1f}" in last_shown
+    # by the end of the chunks after 2000, the evaluation at 2000 is shown, not the one at 1000
+    assert any(f"eval {evaluations[1]['mean']:.1f}" in text for steps, text in shown if steps > 2000)
 
 
 @pytest.mark.parametrize("argv, message", [
