@@ -391,7 +391,7 @@ def cmd_presets(args) -> int:
             tricks.append(f"moving average of the actor over {c.training.policy_ema_steps:,} steps")
         shown = f"{name} *" if name == DEFAULT_PRESET else name
         print(f"{shown:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
-    print(f"* the default (`td3walker train` with no --preset)")
+    print("* the default (`td3walker train` with no --preset)")
     return 0
 
 

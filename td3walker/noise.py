@@ -7,7 +7,6 @@ at the end of every episode, down to ``sigma_final``; ``constant`` stays at ``si
 
 from __future__ import annotations
 
-import numpy as np
 
 from td3walker.config import NoiseConfig
 

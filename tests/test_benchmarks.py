@@ -3,7 +3,6 @@ package, so nothing else imports them)."""
 
 from __future__ import annotations
 
-import re
 import subprocess
 import sys
 from pathlib import Path

@@ -2,7 +2,6 @@
 policy files, writes cut short, a corrupt newest checkpoint, dead-end run directories, and a
 loose compile cache. The disk faults need a tmpfs, so root (CI runs as root)."""
 
-import json
 import os
 import signal
 import subprocess
@@ -14,7 +13,7 @@ import numpy as np
 import pytest
 
 import td3walker
-from td3walker import TD3Config, checkpoint
+from td3walker import checkpoint
 from td3walker.cli import main
 from td3walker.errors import PolicyFileError
 

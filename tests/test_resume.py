@@ -176,7 +176,7 @@ def test_a_crash_inside_a_chunk_saves_the_run_as_the_chunk_began_and_it_resumes_
 
     from td3walker import collect as collect_module
 
-    straight = td3walker.train(config(), tmp_path / "straight", tensorboard=False)
+    td3walker.train(config(), tmp_path / "straight", tensorboard=False)
 
     class CrashAt(gym.Wrapper):  # the physics engine fails at env step 1234 (chunks are 50 steps)
         steps = 0
