@@ -124,6 +124,8 @@ class Training:
         return self.stop.hurry
 
     def start_evaluation(self) -> None:
+        if not self.evaluator.wait(lambda: self.stop.signal is not None):
+            return  # stopping while the one before runs: the checkpoint comes first, this one is not begun
         self.evaluator.finish(self.counters, self.skip_waiting)  # one at a time
         self.learner.check_finite(self.counters.env_steps)
         self.evaluator.start(self.output_policy(), self.counters)
