@@ -92,7 +92,7 @@ def test_fall_reward_alone_leaves_termination_alone():
 def test_unknown_env_and_walker_only_switches_are_clear_errors():
     with pytest.raises(EnvError, match="NoSuchEnv-v0"):
         make_env("NoSuchEnv-v0")
-    with pytest.raises(EnvError, match="BipedalWalker only"):
+    with pytest.raises(EnvError, match="need a task whose failure td3walker knows"):
         make_env("Pendulum-v1", fall_reward=-1.0)
     with pytest.raises(EnvError, match="continuous"):
         make_env("CartPole-v1")

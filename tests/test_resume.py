@@ -148,8 +148,8 @@ def test_a_new_run_refuses_a_directory_that_is_not_empty(tmp_path, capsys):
     assert "is not empty (it holds episodes.csv)" in capsys.readouterr().err
     assert (tmp_path / "run" / "episodes.csv").read_text() == "episode,env_steps\n1,200\n"
     (tmp_path / "empty").mkdir()
-    short = config().override("training.total_steps", 100).override("training.eval_every", 0)
-    assert td3walker.train(short, tmp_path / "empty", tensorboard=False).env_steps == 100
+    short = config().override("training.total_steps", 600).override("training.eval_every", 0)
+    assert td3walker.train(short, tmp_path / "empty", tensorboard=False).env_steps == 600
 
 
 def test_a_second_ctrl_c_while_the_run_is_written_does_not_cut_it_short(tmp_path, monkeypatch, capsys):

@@ -48,7 +48,7 @@ def test_demo_of_a_policy_plays_on_the_policys_own_env(tmp_path, monkeypatch, ca
 
     def fake_evaluate(policy, env_id, episodes, seed, video):  # the episode itself is tested above
         played.update(env_id=env_id, video=video)
-        return SimpleNamespace(mean=1.0, mean_length=5, goal_rate=0.0, fall_rate=1.0)
+        return SimpleNamespace(mean=1.0, mean_length=5, goal_rate=0.0, fall_rate=1.0, outcome_names=("falls", "goals"))
 
     monkeypatch.setattr(td3walker.api, "evaluate", fake_evaluate)
     monkeypatch.chdir(tmp_path)
