@@ -73,8 +73,7 @@ class FreshWorldEachEpisode(gym.Wrapper):
 
     gymnasium's BipedalWalker keeps one world for the env's life and only destroys and re-adds
     its bodies at reset. The world's contact and broad-phase bookkeeping then depends on the
-    episodes before, and the same seed and actions can give another trajectory (measured on
-    BipedalWalker-v3: apart from the first step, or after 23-76 steps, then chaotically).
+    episodes before, and the same seed and actions can give another trajectory (tests/test_envs.py).
     With a new world each episode, a resumed run rebuilds its unfinished episode exactly, and
     an evaluation episode scores the same whichever episodes ran before it.
     """
