@@ -120,10 +120,18 @@ def main() -> None:
     at = next((row for row in evals if row["env_steps"] == policy.metadata.get("steps_trained")), None)
     if at is None:
         parser.error(f"{chosen}: its step ({policy.metadata.get('steps_trained')}) is not in {run / 'evaluations.csv'}")
-    result, outcomes = evaluate_by_outcome(policy, policy.env_id, args.episodes, CARD_SEED)
-    outcome_rows = "\n".join(f"| {row.outcome} | {row.episodes} | {row.share:.0%} | "
-                             f"{'-' if row.mean_return is None else f'{row.mean_return:.1f}'} | "
-                             f"{'-' if row.mean_length is None else f'{row.mean_length:.0f}'} |" for row in outcomes)
+    if policy.env_id.startswith("BipedalWalker"):  # where on the course the falls were
+        result, outcomes = evaluate_by_outcome(policy, policy.env_id, args.episodes, CARD_SEED)
+        by_outcome = "\n".join(f"| {row.outcome} | {row.episodes} | {row.share:.0%} | "
+                               f"{'-' if row.mean_return is None else f'{row.mean_return:.1f}'} | "
+                               f"{'-' if row.mean_length is None else f'{row.mean_length:.0f}'} |" for row in outcomes)
+        by_outcome = ("How the episodes ended:\n\n| outcome | episodes | share | mean return | mean length |\n"
+                      "|---|---|---|---|---|\n" + by_outcome + "\n\n")
+        flag = " --by-outcome"
+    else:
+        result, by_outcome, flag = td3walker.evaluate(policy, policy.env_id, args.episodes, CARD_SEED), "", ""
+    one = {"falls": "fall", "goals": "goal", "crashes": "crash", "landings": "landing"}
+    failures, successes = (one[name] for name in result.outcome_names or ("falls", "goals"))
 
     if window:
         steps = policy.metadata["averaged_steps"]
@@ -151,17 +159,11 @@ Deterministic actor (numpy) trained by td3walker. Load it with
 {args.episodes} deterministic episodes of the unmodified env (true reward), seeds {CARD_SEED}-{CARD_SEED + args.episodes - 1}
 (disjoint from the training seed and from the evaluations during training):
 
-| mean +- std | min | max | fall rate | goal rate | mean length |
+| mean +- std | min | max | {failures} rate | {successes} rate | mean length |
 |---|---|---|---|---|---|
 | {result.mean:.1f} +- {result.std:.1f} | {result.min:.1f} | {result.max:.1f} | {result.fall_rate:.0%} | {result.goal_rate:.0%} | {result.mean_length:.0f} |
 
-How the episodes ended:
-
-| outcome | episodes | share | mean return | mean length |
-|---|---|---|---|---|
-{outcome_rows}
-
-Reproduce: `td3walker evaluate {policy.env_id} --episodes {args.episodes} --seed {CARD_SEED} --by-outcome`
+{by_outcome}Reproduce: `td3walker evaluate {policy.env_id} --episodes {args.episodes} --seed {CARD_SEED}{flag}`
 
 ## Training
 

@@ -104,7 +104,8 @@ def _add_report(sub) -> None:
                             "threshold, the share of later evaluations >= it and the worst of them; best and final.")
     report.add_argument("runs", nargs="+", metavar="RUN_DIR")
     report.add_argument("--threshold", type=float, action="append", metavar="X",
-                        help="score that counts as reached (repeatable; default on the walkers: 250, 280, 300)")
+                        help="score that counts as reached (repeatable; default on the walkers: 250, 280, 300; "
+                        "on the lander: 200, 250, 280)")
     report.add_argument("--snapshots", action="store_true",
                         help="also play the runs' snapshots (training.snapshot_every) on their own evaluation episodes")
     report.add_argument("--markdown", action="store_true", help="a markdown table")

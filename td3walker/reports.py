@@ -23,6 +23,7 @@ from td3walker.logs import read_csv, read_run
 from td3walker.policy import load_policy_file, snapshot_files
 
 WALKER_THRESHOLDS = (250.0, 280.0, 300.0)  # the walkers: 300 is "solved"
+LANDER_THRESHOLDS = (200.0, 250.0, 280.0)  # the lander: 200 is "solved"
 SNAPSHOT_RESULTS = "snapshot-evaluations.csv"
 SNAPSHOT_COLUMNS = ("env_steps", "mean", "std", "min", "fall_rate", "episodes", "run_seconds", "eval_seconds")
 
@@ -51,7 +52,9 @@ class RunReport:
 
 
 def default_thresholds(env_id: str) -> tuple[float, ...] | None:
-    return WALKER_THRESHOLDS if env_id.startswith("BipedalWalker") else None
+    if env_id.startswith("BipedalWalker"):
+        return WALKER_THRESHOLDS
+    return LANDER_THRESHOLDS if env_id.startswith("LunarLander") else None
 
 
 def milestones(rows: list[dict], thresholds, episodes_rows: list[dict], clock: str = "wall_seconds") -> list[Milestone]:
