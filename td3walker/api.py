@@ -54,6 +54,7 @@ def branch(source: str | Path, run_dir: str | Path, changes: dict[str, object] |
 SHIPPED_POLICIES = {
     "BipedalWalker-v3": "bipedalwalker-v3.safetensors",
     "BipedalWalkerHardcore-v3": "bipedalwalkerhardcore-v3.safetensors",
+    "LunarLanderContinuous-v3": "lunarlandercontinuous-v3.safetensors",
 }
 
 

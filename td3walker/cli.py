@@ -114,7 +114,7 @@ def _add_report(sub) -> None:
 def _add_demo(sub) -> None:
     demo = sub.add_parser("demo", help="watch a shipped policy walk",
                           description="Play the shipped policy for one episode and write a video of it.")
-    demo.add_argument("--env", metavar="ID", help="BipedalWalker-v3 or BipedalWalkerHardcore-v3 "
+    demo.add_argument("--env", metavar="ID", help="BipedalWalker-v3, BipedalWalkerHardcore-v3 or LunarLanderContinuous-v3 "
                       "(default: the --policy's own env, else BipedalWalker-v3)")
     demo.add_argument("--policy", metavar="POLICY", help="play this policy file or run directory instead")
     demo.add_argument("--out", metavar="FILE", help="video file, .mp4 or .gif (default: ENV-demo.mp4)")

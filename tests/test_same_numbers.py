@@ -26,6 +26,18 @@ from td3walker import TD3Config
 from run_fingerprint import differences, fingerprint
 
 FIXTURES = Path(__file__).parent / "fixtures"
+# XLA's float rounding depends on the CPU's vector units, so bit-identity holds on the CPU the
+# fixtures were written on (this project's machines come in more than one kind)
+FIXTURE_CPU = "AMD EPYC (no avx512f)"
+
+
+def cpu() -> str:
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown"
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "")
+    return f"{model} ({'avx512f' if ' avx512f' in info else 'no avx512f'})"
 # what the redesign dropped from the files, not from the numbers: the removed switches'
 # metadata, and the last evaluation's score in a snapshot's metadata (it depended on when
 # the evaluation in flight was collected; a snapshot is unevaluated)
@@ -45,6 +57,8 @@ HARDCORE_PLUS = {"training.total_steps": 1600, "algorithm.learning_starts": 800,
     ("hardcore-plus", HARDCORE_PLUS, "hardcore-plus-short.json"),
 ])
 def test_a_short_run_computes_what_the_code_before_the_redesign_computed(tmp_path, preset, settings, fixture):
+    if cpu() != FIXTURE_CPU:
+        pytest.skip(f"the fixtures were written on {FIXTURE_CPU}, this is {cpu()}: its rounding may differ")
     config = TD3Config.preset(preset)
     for key, value in settings.items():
         config = config.override(key, value)

@@ -27,10 +27,19 @@ def test_shipped_hardcore_policy_loads_by_env_id_and_clears_the_course():
     assert result.mean > 0, f"shipped hardcore policy scored {result.mean:.1f}"  # 306.8 and the goal when shipped
 
 
+def test_shipped_lunar_policy_loads_by_env_id_and_lands(capsys):
+    policy = td3walker.load_policy("LunarLanderContinuous-v3")
+    assert policy.env_id == "LunarLanderContinuous-v3" and (policy.obs_dim, policy.act_dim) == (8, 2)
+    result = td3walker.evaluate("LunarLanderContinuous-v3", episodes=1, seed=0)
+    assert result.mean > 200 and result.goal_rate == 1, f"shipped lunar policy scored {result.mean:.1f}"
+    assert main(["evaluate", "LunarLanderContinuous-v3", "--episodes", "1"]) == 0
+    assert "landings 100%" in capsys.readouterr().out
+
+
 def test_unknown_env_id_has_no_shipped_policy():
     with pytest.raises(PolicyFileError, match="policy not found"):
         td3walker.load_policy("Pendulum-v1")
-    assert set(SHIPPED_POLICIES) == {"BipedalWalker-v3", "BipedalWalkerHardcore-v3"}
+    assert set(SHIPPED_POLICIES) == {"BipedalWalker-v3", "BipedalWalkerHardcore-v3", "LunarLanderContinuous-v3"}
 
 
 def test_demo_writes_a_video(tmp_path, capsys):
