@@ -1,6 +1,6 @@
 """The training loop: Algorithm 1 of the TD3 paper, a chunk of env steps at a time.
 
-``run`` reads as the paper's algorithm: act with exploration noise, store the transitions,
+``run_loop`` reads as the paper's algorithm: act with exploration noise, store the transitions,
 update the critics, and every ``policy_delay``-th update the actor and the targets, with
 the evaluations, checkpoints and snapshots that are due between two chunks. Each part
 owns its state: the ``Collector`` (env, noise, the episode in hand), the ``Learner``
@@ -202,7 +202,7 @@ def chunk_length(config: TD3Config, env_steps: int) -> int:
     return min(n, t.eval_every - env_steps % t.eval_every) if t.eval_every else n
 
 
-def run(training: Training, progress: bool = False) -> RunResult:
+def run_loop(training: Training, progress: bool = False) -> RunResult:
     """Algorithm 1, a chunk of env steps at a time, until the budget is spent or a signal stops it."""
     from tqdm import tqdm
 
@@ -312,7 +312,7 @@ def train(config: TD3Config, run_dir: str | Path | None = None, progress: bool =
     except BaseException:
         collector.close()
         raise
-    return run(Training(directory, collector, learner, Counters()), progress)
+    return run_loop(Training(directory, collector, learner, Counters()), progress)
 
 
 def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool = False,
@@ -351,7 +351,7 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
             collector.close()
         directory.close()
         raise
-    return run(Training(directory, collector, learner, counters), progress)
+    return run_loop(Training(directory, collector, learner, counters), progress)
 
 
 def restart(run_dir: str | Path, progress: bool = False, tensorboard: bool = True) -> RunResult:

@@ -64,7 +64,7 @@ class RunDir:
             try:
                 files.write_text(path / CONFIG_NAME, config.to_toml())
             except BaseException:
-                lock.close()
+                cls(path, config, lock).close()
                 raise
         except OSError as exc:
             raise TD3WalkerError(f"cannot write the run directory {path}: {exc.strerror or exc}") from None
@@ -88,9 +88,9 @@ class RunDir:
         if self.logger is not None:
             self.logger.close()
             self.logger = None
-        if self._lock is not None:
+        if self._lock is not None and hasattr(self._lock, "close"):  # no lock file where the OS has no fcntl
             self._lock.close()
-            self._lock = None
+        self._lock = None
 
     # -- files --------------------------------------------------------------------------
     @property
