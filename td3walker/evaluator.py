@@ -68,12 +68,10 @@ class Evaluator:
         if self.pending is None:
             return
         future, policy, env_steps, episodes = self.pending
-        while not future.done():
-            if skip():
-                print(f"td3walker: skipped the evaluation at step {env_steps}", flush=True)
-                self.pending = None
-                return
-            wait([future], timeout=0.1)
+        if not self.wait(skip):
+            print(f"td3walker: skipped the evaluation at step {env_steps}", flush=True)
+            self.pending = None
+            return
         self.pending = None
         result, wall_seconds = future.result()
         self.last = result
@@ -85,7 +83,7 @@ class Evaluator:
         policy.save(self.run_dir.eval_policy_path(env_steps), **scored)
         if counters.best_eval is None or result.mean > counters.best_eval:
             counters.best_eval = result.mean
-            self.run_dir.save_policy(self.run_dir.best_path, policy, **scored)
+            policy.save(self.run_dir.best_path, **scored)
         average_from = self.config.training.average_from
         if average_from and env_steps >= average_from:  # stochastic weight averaging, as `td3walker average`
             self.run_dir.save_average(average_from)
@@ -104,8 +102,7 @@ class Evaluator:
 
     def snapshot(self, policy: Policy, env_steps: int) -> None:
         """Keep ``policy`` unevaluated, as an evaluation at ``env_steps`` would have taken it."""
-        self.run_dir.save_policy(self.run_dir.snapshot_path(env_steps), policy, eval_score=None,
-                                 wall_seconds=self.clock())
+        policy.save(self.run_dir.snapshot_path(env_steps), eval_score=None, wall_seconds=self.clock())
 
 
 def run_clock(already: float = 0.0) -> Callable[[], float]:

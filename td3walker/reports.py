@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ from pathlib import Path
 from td3walker.config import TD3Config
 from td3walker.errors import TD3WalkerError
 from td3walker.evaluate import run_episodes, training_eval_seed
+from td3walker.files import write_text
 from td3walker.logs import read_csv, read_run
 from td3walker.policy import load_policy_file, snapshot_files
 
@@ -112,12 +114,11 @@ def evaluate_snapshots(run_dir: Path, config: TD3Config) -> list[dict]:
                       "fall_rate": result.fall_rate, "episodes": result.episodes,
                       "run_seconds": policy.metadata.get("wall_seconds", float("nan")),
                       "eval_seconds": time.perf_counter() - start}
-        tmp = results.with_name(results.name + ".tmp")  # kept as it goes: an interrupted report loses nothing
-        with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, SNAPSHOT_COLUMNS)
-            writer.writeheader()
-            writer.writerows(done[s] for s in sorted(done))
-        tmp.replace(results)
+        text = io.StringIO()  # kept as it goes: an interrupted report loses nothing
+        writer = csv.DictWriter(text, SNAPSHOT_COLUMNS)
+        writer.writeheader()
+        writer.writerows(done[s] for s in sorted(done))
+        write_text(results, text.getvalue())
     return [dict(done[s]) for s in sorted(done) if s in files]
 
 

@@ -20,7 +20,7 @@ from td3walker import checkpoint, files
 from td3walker.config import TD3Config
 from td3walker.errors import ARG, ARG_RESUME, CheckpointError, StorageError, TD3WalkerError
 from td3walker.logs import RunLogger
-from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, SNAPSHOTS, Policy,
+from td3walker.policy import (AVERAGE_NAME, BEST_NAME, EVAL_POLICIES, POLICY_NAME, SNAPSHOTS,
                               average_evaluated_policies, eval_policy_path, evaluated_policy_files, load_policy_file,
                               snapshot_files, snapshot_path)
 
@@ -110,9 +110,6 @@ class RunDir:
 
     def snapshot_path(self, env_steps: int) -> Path:
         return snapshot_path(self.path, env_steps)
-
-    def save_policy(self, path: Path, policy: Policy, **metadata) -> None:
-        policy.save(path, **metadata)
 
     def save_average(self, from_step: int) -> None:
         """average.safetensors: the weight average of the policies evaluated from ``from_step`` on."""
