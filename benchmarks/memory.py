@@ -5,7 +5,7 @@ peak while a checkpoint of it is written, and what its fsync costs.
 
 The store is float32 (obs, action, reward, next_obs, terminal: 54 floats, 216 bytes a
 transition at 24 observations and 4 actions). The whole-run figure (the peak RSS of a real
-1M-transition hardcore run) is in benchmarks/RESULTS.md.
+1M-transition hardcore run) is in docs/notes/results.md.
 """
 
 from __future__ import annotations

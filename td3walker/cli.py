@@ -16,7 +16,7 @@ ENDED = {"falls": "fell", "goals": "reached the goal", "crashes": "crashed", "la
 # the flag that gives each argument of the Python API, to name it in an error
 FLAGS = {"run_dir": "--run-dir", "resume": "--resume", "total_steps": "--steps", "episodes": "--episodes",
          "from_step": "--from-step", "to_step": "--to-step", "out": "--out", "env_id": "--env", "seed": "--seed",
-         "onnx": "--onnx"}
+         "onnx": "--onnx", "address": "--address"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -151,13 +151,40 @@ def _add_export(sub) -> None:
     export.add_argument("--onnx", required=True, metavar="FILE.onnx", help="the model file to write")
 
 
+def _add_sweep(sub) -> None:
+    sweep = sub.add_parser("sweep", help="train variants x seeds on Ray (and `td3walker sweep report DIR`)",
+                           description="Train every (variant, seed) of a sweep file as a Ray task, each into "
+                           "OUT/VARIANT-seedS. Runs already trained are kept and stopped ones resumed, so the same "
+                           "command finishes an interrupted sweep. Then: td3walker sweep report OUT.")
+    sweep.add_argument("file", metavar="FILE.toml", help="the sweep file (see benchmarks/sweeps/)")
+    sweep.add_argument("--out", metavar="DIR", help="where the runs go (default: runs/sweeps/NAME, NAME the file's stem)")
+    sweep.add_argument("--address", metavar="ADDR", help="a Ray cluster's head, started with `ray start --head` "
+                       "(default: Ray on this machine alone)")
+    sweep.add_argument("--jobs", type=_positive_int, metavar="N", help="runs at once (default: one per CPU)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar, only a line per run")
+
+
+def _add_sweep_report(sub) -> None:
+    report = sub.add_parser("sweep-report", prog="td3walker sweep report",
+                            description="Per variant and per run of a sweep's directory (runs named VARIANT-seedS): "
+                            "env steps, episodes and wall time to the first evaluation >= the threshold, how many "
+                            "seeds got there, best and final evaluations, and the share of later ones >= it.")
+    report.add_argument("folder", metavar="DIR", help="the sweep's --out (or any folder of VARIANT-seedS runs)")
+    report.add_argument("--threshold", type=float, metavar="X",
+                        help="the score that counts as solved (default: the sweep file's, else the task's: "
+                        "300 on the walkers, 200 on the lander)")
+    report.add_argument("--variants", nargs="+", metavar="NAME", help="only these variants, in this order")
+    report.add_argument("--markdown", action="store_true", help="markdown tables")
+    report.add_argument("--plot", metavar="FILE.png", help="also plot the curves, a band over each variant's seeds")
+
+
 def _add_presets(sub) -> None:
     sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="td3walker", description="TD3 for BipedalWalker: train, evaluate, watch.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
     _add_train(sub)
     _add_evaluate(sub)
@@ -167,6 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plot(sub)
     _add_average(sub)
     _add_export(sub)
+    _add_sweep(sub)
+    _add_sweep_report(sub)
     _add_presets(sub)
     return parser
 
@@ -366,6 +395,34 @@ def cmd_average(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from pathlib import Path
+
+    from td3walker.sweep import run_sweep
+    from td3walker.sweep_file import load_sweep
+
+    sweep = load_sweep(args.file)
+    outcome = run_sweep(sweep, args.out or Path("runs") / "sweeps" / sweep.name, args.address, args.jobs,
+                        progress=not args.quiet)
+    if outcome.interrupted:
+        return EXIT_INTERRUPTED
+    for name, message in outcome.failed.items():
+        print(f"td3walker: {name} failed: {message}", file=sys.stderr)
+    print(f"sweep {sweep.name}: {len(outcome.finished)} runs trained, {len(outcome.failed)} failed; "
+          f"table: td3walker sweep report {outcome.out}")
+    return 1 if outcome.failed else 0
+
+
+def cmd_sweep_report(args) -> int:
+    from td3walker.sweep_report import plot_sweep, render, sweep_report
+
+    variants, runs = sweep_report(args.folder, args.threshold, args.variants)
+    print(render(variants, runs, args.markdown))
+    if args.plot:
+        print(f"\nplot: {plot_sweep(variants, runs, args.plot, title=args.folder)}")
+    return 0
+
+
 def cmd_presets(args) -> int:
     from td3walker.config import DEFAULT_PRESET, AlgorithmConfig, TD3Config, preset_names
 
@@ -397,10 +454,14 @@ def cmd_presets(args) -> int:
 
 
 COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "compare": cmd_compare, "report": cmd_report,
-            "demo": cmd_demo, "plot": cmd_plot, "average": cmd_average, "export": cmd_export, "presets": cmd_presets}
+            "demo": cmd_demo, "plot": cmd_plot, "average": cmd_average, "export": cmd_export, "sweep": cmd_sweep,
+            "sweep-report": cmd_sweep_report, "presets": cmd_presets}
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:2] == ["sweep", "report"]:  # `td3walker sweep report DIR`, a command of its own
+        argv = ["sweep-report"] + argv[2:]
     args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)

@@ -20,6 +20,8 @@ from td3walker.policy import Policy, average_evaluated_policies
 
 @dataclass(frozen=True)
 class Compared:
+    """One policy of a comparison: its result and its paired difference to the first policy."""
+
     name: str
     result: EvalResult
     difference: float | None  # mean of (its return - the first's), episode by episode; None for the first

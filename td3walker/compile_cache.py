@@ -1,7 +1,7 @@
 """A disk cache of the compiled learner, so that a run does not wait for XLA to compile it again.
 
 Compiling the jitted learner (``td3.make_learn``) takes seconds, and the run waits for it at
-its first chunk (benchmarks/RESULTS.md). JAX's persistent compilation cache writes the compiled
+its first chunk (docs/notes/results.md). JAX's persistent compilation cache writes the compiled
 program to disk; a later run with the same networks and settings (same program, same JAX)
 loads it instead, and computes the same numbers bit for bit.
 

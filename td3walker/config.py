@@ -108,6 +108,9 @@ class TrainingConfig:
 
 @dataclass(frozen=True)
 class TD3Config:
+    """The whole configuration, four frozen sections, validated when built; every key is in the
+    config reference. ``preset(name)``, ``from_toml(path)`` and ``override(key, value)`` give new ones."""
+
     env: EnvConfig = field(default_factory=EnvConfig)
     algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
@@ -184,6 +187,55 @@ class TD3Config:
         return tomli_w.dumps(self.to_dict())
 
 
+# One line per key for the config reference (docs/hooks/config_reference.py renders it with each
+# key's type, default and the rules validate() applies; tests/test_config.py checks every key has one).
+DESCRIPTIONS = {
+    "env.id": "the gymnasium task to train on; any task with Box observations and actions",
+    "env.fall_reward": "reward a failure (a walker's fall, a lander's crash) earns in training, "
+                       "instead of gymnasium's -100 (the paper: -1); evaluations keep the true reward",
+    "env.terminal_on_fall_only": "only a failure is terminal: a time-out or a success (goal, landing) "
+                                 "bootstraps the TD target (the paper's second improvement)",
+    "algorithm.gamma": "discount of the TD target, eq. (2)",
+    "algorithm.tau": "rate of the soft target updates, eqs. (5)-(6)",
+    "algorithm.actor_lr": "Adam learning rate of the actor, eq. (4)",
+    "algorithm.critic_lr": "Adam learning rate of the two critics, eq. (3)",
+    "algorithm.batch_size": "transitions sampled uniformly from the replay buffer per update",
+    "algorithm.target_noise": "sigma of the target-policy smoothing noise, eq. (1), in units of the action half-range",
+    "algorithm.target_noise_clip": "c of eq. (1): the smoothing noise is clipped to [-c, c], same units",
+    "algorithm.policy_delay": "critic updates per actor and target update (the delayed policy update)",
+    "algorithm.hidden_width": "units in each hidden layer of the actor and critics (the paper: 120 on v3, 190 on hardcore)",
+    "algorithm.hidden_depth": "hidden layers of the actor and of each critic",
+    "algorithm.replay_size": "capacity of the replay buffer, in transitions",
+    "algorithm.learning_starts": "env steps of uniformly random actions before the first update",
+    "algorithm.updates_per_step": "critic updates per env step once learning starts (may be fractional)",
+    "algorithm.critic_layer_norm": "a layer norm (no learned scale or shift) before each ReLU of the critics; not in the paper",
+    "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
+    "noise.sigma": "sigma of the Gaussian exploration noise at the start, in units of the action half-range",
+    "noise.sigma_final": "the sigma a decaying schedule ends at (unused by constant)",
+    "noise.decay_steps": "linear: env steps after learning starts to go from sigma to sigma_final",
+    "noise.decay_rate": "exponential: factor applied to sigma at the end of every episode",
+    "training.total_steps": "env steps to train",
+    "training.seed": "seed of the networks, replay sampling, noise and episodes; evaluations use their own seeds from it",
+    "training.eval_every": "env steps between evaluations on the true reward; 0 turns them off",
+    "training.eval_episodes": "deterministic episodes per evaluation",
+    "training.checkpoint_every": "env steps between checkpoints; 0 writes one at the end only",
+    "training.chunk_size": "env steps collected between two dispatches of the learner",
+    "training.average_from": "env step from which average.safetensors keeps the weight average of the evaluated policies; 0: none",
+    "training.policy_ema_steps": "> 0: the policy evaluated and saved is a moving average of the actor over about "
+                                 "this many env steps; 0: the online actor, as in TD3",
+    "training.snapshot_every": "> 0: the policy an evaluation would take is also saved, unevaluated, every this many env steps",
+    "training.learner_threads": "threads JAX's CPU backend computes the learner with; 0: JAX's choice, one per core",
+    "training.preset": "name of the preset the config came from, for the record",
+}
+
+
+def validation_rules() -> dict[str, list[str]]:
+    """Each key's rules as validate() words them (rules that name another key show its default)."""
+    rules: dict[str, list[str]] = {}
+    validate(TD3Config(), check=lambda ok, key, rule, value: rules.setdefault(key, []).append(rule))
+    return rules
+
+
 def preset_names() -> list[str]:
     folder = resources.files("td3walker.presets")
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
@@ -248,46 +300,47 @@ def _check(ok: bool, key: str, rule: str, value: Any) -> None:
         raise ConfigError(f"'{key}' must be {rule}, got {value!r}")
 
 
-def validate(config: TD3Config) -> None:
-    """Check every range; raise ConfigError naming the first key that is out of it."""
+def validate(config: TD3Config, check=_check) -> None:
+    """Check every range; raise ConfigError naming the first key that is out of it (``check``:
+    what applies each rule; validation_rules() passes one that records them)."""
     env, alg, noise, tr = config.env, config.algorithm, config.noise, config.training
-    _check(bool(env.id), "env.id", "a gymnasium env id", env.id)
-    _check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
-    _check(0.0 < alg.tau <= 1.0, "algorithm.tau", "in (0, 1]", alg.tau)
-    _check(alg.actor_lr > 0, "algorithm.actor_lr", "positive", alg.actor_lr)
-    _check(alg.critic_lr > 0, "algorithm.critic_lr", "positive", alg.critic_lr)
-    _check(alg.batch_size >= 1, "algorithm.batch_size", ">= 1", alg.batch_size)
-    _check(alg.target_noise >= 0, "algorithm.target_noise", ">= 0", alg.target_noise)
-    _check(alg.target_noise_clip >= 0, "algorithm.target_noise_clip", ">= 0", alg.target_noise_clip)
-    _check(alg.policy_delay >= 1, "algorithm.policy_delay", ">= 1", alg.policy_delay)
-    _check(alg.hidden_width >= 1, "algorithm.hidden_width", ">= 1", alg.hidden_width)
-    _check(alg.hidden_depth >= 1, "algorithm.hidden_depth", ">= 1", alg.hidden_depth)
-    _check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
-    _check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
-    _check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
-    _check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
-    _check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
-    _check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
-    _check(noise.decay_steps >= 1, "noise.decay_steps", ">= 1", noise.decay_steps)
-    _check(0.0 < noise.decay_rate <= 1.0, "noise.decay_rate", "in (0, 1]", noise.decay_rate)
-    _check(noise.schedule != "exponential" or noise.sigma_final <= noise.sigma, "noise.sigma_final",
-           f"<= noise.sigma ({noise.sigma}) with the exponential schedule, which decays down to it", noise.sigma_final)
-    _check(tr.total_steps >= 1, "training.total_steps", ">= 1", tr.total_steps)
-    _check(0 <= tr.seed < 2**32, "training.seed", "in [0, 2**32)", tr.seed)  # what a JAX key holds
-    _check(tr.eval_every >= 0, "training.eval_every", ">= 0 (0 turns evaluation off)", tr.eval_every)
-    _check(tr.eval_episodes >= 1, "training.eval_episodes", ">= 1", tr.eval_episodes)
-    _check(tr.checkpoint_every >= 0, "training.checkpoint_every", ">= 0", tr.checkpoint_every)
-    _check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)
-    _check(tr.average_from >= 0, "training.average_from", ">= 0 (0: no average)", tr.average_from)
-    _check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
-           "0 when training.eval_every is 0 (it averages the evaluated policies; set "
-           "training.average_from = 0 too)", tr.average_from)
-    _check(tr.policy_ema_steps >= 0, "training.policy_ema_steps", ">= 0 (0: the online actor)", tr.policy_ema_steps)
-    _check(tr.snapshot_every >= 0, "training.snapshot_every", ">= 0 (0: no snapshots)", tr.snapshot_every)
-    _check(tr.learner_threads >= 0, "training.learner_threads", ">= 0 (0: one per core, JAX's choice)", tr.learner_threads)
+    check(bool(env.id), "env.id", "a gymnasium env id", env.id)
+    check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
+    check(0.0 < alg.tau <= 1.0, "algorithm.tau", "in (0, 1]", alg.tau)
+    check(alg.actor_lr > 0, "algorithm.actor_lr", "positive", alg.actor_lr)
+    check(alg.critic_lr > 0, "algorithm.critic_lr", "positive", alg.critic_lr)
+    check(alg.batch_size >= 1, "algorithm.batch_size", ">= 1", alg.batch_size)
+    check(alg.target_noise >= 0, "algorithm.target_noise", ">= 0", alg.target_noise)
+    check(alg.target_noise_clip >= 0, "algorithm.target_noise_clip", ">= 0", alg.target_noise_clip)
+    check(alg.policy_delay >= 1, "algorithm.policy_delay", ">= 1", alg.policy_delay)
+    check(alg.hidden_width >= 1, "algorithm.hidden_width", ">= 1", alg.hidden_width)
+    check(alg.hidden_depth >= 1, "algorithm.hidden_depth", ">= 1", alg.hidden_depth)
+    check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
+    check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
+    check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
+    check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
+    check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
+    check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
+    check(noise.decay_steps >= 1, "noise.decay_steps", ">= 1", noise.decay_steps)
+    check(0.0 < noise.decay_rate <= 1.0, "noise.decay_rate", "in (0, 1]", noise.decay_rate)
+    check(noise.schedule != "exponential" or noise.sigma_final <= noise.sigma, "noise.sigma_final",
+          f"<= noise.sigma ({noise.sigma}) with the exponential schedule, which decays down to it", noise.sigma_final)
+    check(tr.total_steps >= 1, "training.total_steps", ">= 1", tr.total_steps)
+    check(0 <= tr.seed < 2**32, "training.seed", "in [0, 2**32)", tr.seed)  # what a JAX key holds
+    check(tr.eval_every >= 0, "training.eval_every", ">= 0 (0 turns evaluation off)", tr.eval_every)
+    check(tr.eval_episodes >= 1, "training.eval_episodes", ">= 1", tr.eval_episodes)
+    check(tr.checkpoint_every >= 0, "training.checkpoint_every", ">= 0", tr.checkpoint_every)
+    check(tr.chunk_size >= 1, "training.chunk_size", ">= 1", tr.chunk_size)
+    check(tr.average_from >= 0, "training.average_from", ">= 0 (0: no average)", tr.average_from)
+    check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
+          "0 when training.eval_every is 0 (it averages the evaluated policies; set "
+          "training.average_from = 0 too)", tr.average_from)
+    check(tr.policy_ema_steps >= 0, "training.policy_ema_steps", ">= 0 (0: the online actor)", tr.policy_ema_steps)
+    check(tr.snapshot_every >= 0, "training.snapshot_every", ">= 0 (0: no snapshots)", tr.snapshot_every)
+    check(tr.learner_threads >= 0, "training.learner_threads", ">= 0 (0: one per core, JAX's choice)", tr.learner_threads)
     for section in fields(config):  # no setting is meant to be infinite or NaN
         table = getattr(config, section.name)
         for key in fields(table):
             value = getattr(table, key.name)
             if isinstance(value, float):
-                _check(math.isfinite(value), f"{section.name}.{key.name}", "a finite number", value)
+                check(math.isfinite(value), f"{section.name}.{key.name}", "a finite number", value)

@@ -22,6 +22,8 @@ def training_eval_seed(training_seed: int) -> int:
 
 @dataclass(frozen=True)
 class EvalResult:
+    """Each episode's true return, length and outcome, with their mean, std, min, max and rates."""
+
     env_id: str
     seed: int
     returns: tuple[float, ...]

@@ -51,6 +51,9 @@ BRANCH_FIXED = {  # settings a branch cannot change, and why
 
 @dataclass
 class RunResult:
+    """What ``train``, ``resume``, ``restart`` and ``branch`` return: the run directory, its
+    counters, the best evaluation and whether a stop signal ended it."""
+
     run_dir: Path
     env_steps: int
     episodes: int

@@ -53,6 +53,13 @@ class RunReport:
     snapshot_milestones: list[Milestone] = field(default_factory=list)  # on the snapshots' finer grid
 
 
+def solved_score(env_id: str) -> float | None:
+    """The score that counts as solving the task (gymnasium's): 300 on the walkers, 200 on the lander."""
+    if env_id.startswith("BipedalWalker"):
+        return 300.0
+    return 200.0 if env_id.startswith("LunarLander") else None
+
+
 def default_thresholds(env_id: str) -> tuple[float, ...] | None:
     if env_id.startswith("BipedalWalker"):
         return WALKER_THRESHOLDS
@@ -142,7 +149,7 @@ def render(reports: list[RunReport], markdown: bool = False) -> str:
             rows.append([str(r.run_dir)] + _cells(m))
         for m in r.snapshot_milestones:
             rows.append([f"{r.run_dir} (snapshots)"] + _cells(m))
-    lines = _table(HEADER, rows, markdown)
+    lines = table(HEADER, rows, markdown)
     lines.append("")
     for r in reports:
         best = "none" if r.best is None else f"{r.best:.1f} at {r.best_at:,}"
@@ -152,7 +159,7 @@ def render(reports: list[RunReport], markdown: bool = False) -> str:
     return "\n".join(lines)
 
 
-def _table(header: list[str], rows: list[list[str]], markdown: bool) -> list[str]:
+def table(header: list[str], rows: list[list[str]], markdown: bool) -> list[str]:
     if markdown:
         return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + \
             ["| " + " | ".join(row) + " |" for row in rows]

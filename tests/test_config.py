@@ -1,6 +1,8 @@
+import dataclasses
+
 import pytest
 
-from td3walker.config import TD3Config, parse_override, preset_names
+from td3walker.config import DESCRIPTIONS, TD3Config, parse_override, preset_names, validation_rules
 from td3walker.errors import ConfigError
 
 
@@ -134,3 +136,24 @@ def test_a_removed_switch_loads_at_its_old_default_and_is_refused_otherwise(tmp_
         TD3Config.from_toml(path)
     with pytest.raises(ConfigError, match=f"'{key}' was removed"):
         TD3Config().override(key, other)
+
+
+def test_every_key_has_one_description_and_no_stale_one():
+    """DESCRIPTIONS feeds the config reference: a new key without its line, or a line left by a
+    removed key, fails here."""
+    config = TD3Config()
+    keys = {f"{section.name}.{key.name}" for section in dataclasses.fields(config)
+            for key in dataclasses.fields(getattr(config, section.name))}
+    assert set(DESCRIPTIONS) == keys
+    assert all(text.strip() and "\n" not in text for text in DESCRIPTIONS.values())
+
+
+def test_validation_rules_are_the_rules_validate_applies():
+    """validation_rules() records validate()'s rules without applying them: each named key is a
+    real one and its words are those of the error for a value out of range."""
+    rules = validation_rules()
+    assert set(rules) <= set(DESCRIPTIONS)
+    assert rules["algorithm.tau"][0] == "in (0, 1]"
+    assert rules["noise.schedule"] == ["one of constant, linear, exponential"]
+    with pytest.raises(ConfigError, match=r"'algorithm.tau' must be in \(0, 1\], got 0.0"):
+        TD3Config().override("algorithm.tau", 0.0)
