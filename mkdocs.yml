@@ -25,6 +25,7 @@ nav:
   - Config reference: config.md
   - Python API: api.md
   - Export to ONNX: export.md
+  - Benchmarks: benchmarks.md
   - What we tried: tried.md
   - Lab notes: notes/results.md
   - Changelog: changelog.md

@@ -29,6 +29,7 @@ class RunRow:
     seed: int
     run_dir: Path
     threshold: float
+    trained: int  # env steps
     env_steps: int | None  # to the first evaluation >= threshold (None: never)
     episodes: int | None
     wall_seconds: float | None
@@ -43,6 +44,7 @@ class RunRow:
 class VariantRow:
     variant: str
     runs: int
+    trained: tuple[int, int]  # the fewest and most env steps its runs trained
     solved: int
     median_steps: float | None  # over all runs, an unsolved one counting as later than any
     steps_range: tuple[int, int] | None  # over the solved runs
@@ -90,7 +92,8 @@ def run_row(variant: str, seed: int, run_dir: Path, threshold: float | None) -> 
             raise TD3WalkerError(f"{run_dir} trained '{env_id}', which has no score that counts as solved: "
                                  f"give --threshold")
     (first,) = milestones(evals, [threshold], episodes)
-    return RunRow(variant, seed, run_dir, threshold, first.env_steps, first.episodes, first.wall_seconds,
+    trained = int(max([r["env_steps"] for r in evals[-1:] + episodes[-1:]], default=0))  # a run ends with an evaluation
+    return RunRow(variant, seed, run_dir, threshold, trained, first.env_steps, first.episodes, first.wall_seconds,
                   first.later_share, max((r["mean"] for r in evals), default=None),
                   evals[-1]["mean"] if evals else None, int(evals[-1]["env_steps"]) if evals else None,
                   [(int(r["env_steps"]), r["mean"]) for r in evals])
@@ -105,7 +108,8 @@ def variant_row(variant: str, rows: list[RunRow]) -> VariantRow:
     solved = [r for r in rows if r.env_steps is not None]
     steps = [r.env_steps for r in solved]
     median_all = statistics.median(steps + [math.inf] * (len(rows) - len(solved)))
-    return VariantRow(variant, len(rows), len(solved), None if math.isinf(median_all) else median_all,
+    trained = [r.trained for r in rows]
+    return VariantRow(variant, len(rows), (min(trained), max(trained)), len(solved), None if math.isinf(median_all) else median_all,
                       (min(steps), max(steps)) if steps else None, _median(r.episodes for r in solved),
                       _median(r.wall_seconds for r in solved), _median(r.best for r in rows),
                       _median(r.final for r in rows), _median(r.later_share for r in solved))
@@ -124,21 +128,26 @@ def _n(value, pattern: str = "{:,.0f}") -> str:
     return "-" if value is None else pattern.format(value)
 
 
-def render(variant_rows: list[VariantRow], run_rows: list[RunRow], markdown: bool = False) -> str:
+def _span(pair: tuple[int, int]) -> str:
+    return f"{pair[0]:,}" if pair[0] == pair[1] else f"{pair[0]:,}-{pair[1]:,}"
+
+
+def render(variant_rows: list[VariantRow], run_rows: list[RunRow], markdown: bool = False, per_run: bool = True) -> str:
+    """The variants' table, then (``per_run``) the runs'."""
     thresholds = sorted({f"{r.threshold:g}" for r in run_rows})
     x = "/".join(thresholds)
-    header = ["variant", "runs", f"reached {x}", "median env steps", "range", "median episodes",
+    header = ["variant", "runs", "env steps trained", f"reached {x}", "median env steps", "range", "median episodes",
               "median wall time", "median best", "median final", f"median later >= {x}"]
-    rows = [[v.variant, str(v.runs), str(v.solved), _n(v.median_steps),
-             "-" if v.steps_range is None else f"{v.steps_range[0]:,}-{v.steps_range[1]:,}",
+    rows = [[v.variant, str(v.runs), _span(v.trained), str(v.solved), _n(v.median_steps),
+             "-" if v.steps_range is None else _span(v.steps_range),
              _n(v.median_episodes), _n(v.median_seconds, "{:.0f} s"), _n(v.median_best, "{:.1f}"),
              _n(v.median_final, "{:.1f}"), _n(v.median_later_share, "{:.0%}")] for v in variant_rows]
-    per_run = ["run", f"env steps to {x}", "episodes", "wall time", "best", "final (at env steps)",
+    run_header = ["run", "env steps trained", f"env steps to {x}", "episodes", "wall time", "best", "final (at env steps)",
                f"later >= {x}"]
-    runs = [[r.run_dir.name, _n(r.env_steps), _n(r.episodes), _n(r.wall_seconds, "{:.0f} s"), _n(r.best, "{:.1f}"),
+    runs = [[r.run_dir.name, _n(r.trained), _n(r.env_steps), _n(r.episodes), _n(r.wall_seconds, "{:.0f} s"), _n(r.best, "{:.1f}"),
              "-" if r.final is None else f"{r.final:.1f} ({r.final_at:,})", _n(r.later_share, "{:.0%}")]
             for r in run_rows]
-    return "\n".join(table(header, rows, markdown) + [""] + table(per_run, runs, markdown))
+    return "\n".join(table(header, rows, markdown) + ([""] + table(run_header, runs, markdown) if per_run else []))
 
 
 def plot_sweep(variant_rows: list[VariantRow], run_rows: list[RunRow], out: str | Path, title: str) -> Path:

@@ -1,0 +1,123 @@
+"""Rebuild every results table in README.md and docs/benchmarks.md from the committed data: the
+run CSVs in benchmarks/learning-runs and the shipped policies' cards in td3walker/policies.
+
+    python benchmarks/tables.py            # rewrite the tables in place (and --plots: their curves)
+    python benchmarks/tables.py --check    # exit 1, naming each table that differs from its data
+
+A table sits between ``<!-- table: NAME -->`` and ``<!-- end of table -->``; nothing else in
+the files is touched. tests/test_tables.py runs ``--check``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from td3walker.sweep_report import plot_sweep, render, sweep_report
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS = ROOT / "benchmarks" / "learning-runs"
+CARDS = ROOT / "td3walker" / "policies"
+TABLE = re.compile(r"(<!-- table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end of table -->)", re.S)
+
+# the run folders behind each sweep table: (variants, threshold, the sweep file that trains them)
+SWEEP_TABLES = {
+    "ablation": (["walker", "walker-baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
+                 "benchmarks/sweeps/ablation.toml"),
+    "v3-presets": (["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
+                   "benchmarks/sweeps/v3-candidates-300k.toml and fast-screens-50k.toml"),
+    "lunar": (["lunar", "lunar-fall100"], 200.0, "benchmarks/sweeps/lunar.toml"),
+}
+# the shipped policies, in the README's order, with the paper's score and the best published peers
+# (the recipe in a word where the card's command sets more than its preset: the card has it whole)
+SHIPPED = [
+    ("bipedalwalker-v3", "BipedalWalker-v3", "`walker-plus` recipe", "318.6", "RL Zoo TQC 329.8"),
+    ("bipedalwalkerhardcore-v3", "BipedalWalkerHardcore-v3", "`hardcore-plus` at batch 128", "~280 after > 10 h", "RL Zoo best 235.2"),
+    ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "", "(future work)",
+     "RL Zoo (v2) TD3 207.5 at 300k, SAC 260.4 and TQC 278.0 at 500k"),
+]
+
+
+def card_facts(name: str) -> dict[str, str]:
+    """What a policy card says: its 100-episode row, its preset and seed, and the run's length."""
+    text = (CARDS / f"{name}.md").read_text()
+    header, _, row = re.search(r"\n(\| mean \+- std .*\|)\n(\|---.*\|)\n(\|.*\|)\n", text).groups()
+    cells = dict(zip([c.strip() for c in header.strip("|").split("|")], [c.strip() for c in row.strip("|").split("|")]))
+    preset, seed = re.search(r"- preset `([\w-]+)`, seed (\d+)", text).groups()
+    steps, hours = re.search(r"- whole run: (\d+) env steps, \d+ episodes \(the last one ended at\s+([\d.]+) h wall\)",
+                             text).groups()
+    failures = next(key for key in cells if key in ("fall rate", "crash rate"))
+    return {"score": cells["mean +- std"], "failures": f"{cells[failures]}{' crashes' if 'crash' in failures else ''}",
+            "preset": preset, "seed": seed, "steps": int(steps), "hours": float(hours)}
+
+
+def results_table(links: bool = True) -> str:
+    """The README's table (``links``: to the cards, from the repository's root) or the site's."""
+    lines = ["| env | policy | 100 fresh episodes | falls | trained | paper | peers |", "|---|---|---|---|---|---|---|"]
+    for name, env_id, recipe, paper, peers in SHIPPED:
+        c = card_facts(name)
+        steps = f"{c['steps'] / 1e6:.2f}M" if c["steps"] >= 1_000_000 else f"{c['steps'] // 1000}k"
+        shipped = f"[shipped](td3walker/policies/{name}.md)" if links else f"shipped ({name}.md)"
+        lines.append(f"| {env_id} | {shipped} ({recipe or '`' + c['preset'] + '`'}, seed {c['seed']}) | "
+                     f"{c['score']} | {c['failures']} | {steps} env steps, {c['hours']:.2f} h | {paper} | {peers} |")
+    return "\n".join(lines) + "\n"
+
+
+def sweep_table(name: str) -> str:
+    variants, threshold, source = SWEEP_TABLES[name]
+    rows, runs = sweep_report(RUNS, threshold, variants)
+    command = f"td3walker sweep report benchmarks/learning-runs --variants {' '.join(variants)} --threshold {threshold:g}"
+    return (render(rows, runs, markdown=True, per_run=False) + "\n\n"
+            f"Runs: {source}. This table: `{command} --markdown`.\n")
+
+
+def tables() -> dict[str, str]:
+    return {"results": results_table(), "results-site": results_table(links=False), **{name: sweep_table(name) for name in SWEEP_TABLES}}
+
+
+def rebuilt(text: str, built: dict[str, str], where: str) -> str:
+    def replace(match: re.Match) -> str:
+        if match["name"] not in built:
+            raise SystemExit(f"{where}: unknown table '{match['name']}' (known: {', '.join(built)})")
+        return match.group(1) + built[match["name"]] + match.group(4)
+
+    return TABLE.sub(replace, text)
+
+
+def stale(files: list[Path], built: dict[str, str]) -> list[str]:
+    """The tables of ``files`` that differ from ``built``, as FILE: NAME."""
+    found = []
+    for path in files:
+        text = path.read_text()
+        for match in TABLE.finditer(text):
+            if built.get(match["name"]) != match["body"]:
+                found.append(f"{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}: {match['name']}")
+    return found
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only say which tables differ from their data")
+    parser.add_argument("--plots", action="store_true", help="also redraw each sweep table's curves (docs/*.png)")
+    args = parser.parse_args()
+    files = [ROOT / "README.md", ROOT / "docs" / "benchmarks.md"]
+    built = tables()
+    if args.check:
+        differ = stale(files, built)
+        for item in differ:
+            print(f"stale table: {item} (rebuild: python benchmarks/tables.py)", file=sys.stderr)
+        return 1 if differ else 0
+    for path in files:
+        path.write_text(rebuilt(path.read_text(), built, str(path)))
+    if args.plots:
+        for name, (variants, threshold, _) in SWEEP_TABLES.items():
+            rows, runs = sweep_report(RUNS, threshold, variants)
+            plot_sweep(rows, runs, ROOT / "docs" / f"benchmarks-{name}.png", title=name)
+    print(f"rebuilt {len(built)} tables in {', '.join(str(p.relative_to(ROOT)) for p in files)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

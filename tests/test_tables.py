@@ -1,0 +1,43 @@
+"""The results tables in README.md and docs/benchmarks.md are what the committed data gives."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "benchmarks" / "tables.py"
+
+
+def load_tables():
+    spec = importlib.util.spec_from_file_location("tables", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_committed_tables_are_what_their_data_gives():
+    out = subprocess.run([sys.executable, str(SCRIPT), "--check"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+
+
+def test_a_table_that_differs_from_its_data_is_named(tmp_path):
+    tables = load_tables()
+    built = tables.tables()
+    readme = (ROOT / "README.md").read_text()
+    assert "<!-- table: results -->\n" + built["results"] + "<!-- end of table -->" in readme
+    changed = tmp_path / "README.md"
+    changed.write_text(readme.replace("336.4 +- 0.4", "337.4 +- 0.4"))
+    assert tables.stale([changed], built) == [f"{changed}: results"]
+    assert tables.stale([ROOT / "README.md"], built) == []
+
+
+def test_the_results_table_reads_the_cards():
+    tables = load_tables()
+    facts = tables.card_facts("lunarlandercontinuous-v3")
+    card = (ROOT / "td3walker" / "policies" / "lunarlandercontinuous-v3.md").read_text()
+    assert f"| {facts['score']} |" in card and facts["preset"] == "lunar" and facts["steps"] == 200_000
+    assert facts["failures"].endswith("crashes")
+    assert f"| {facts['score']} | {facts['failures']} |" in tables.results_table()
