@@ -29,6 +29,8 @@ SWEEP_TABLES = {
     "v3-presets": (["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
                    "benchmarks/sweeps/v3-candidates-300k.toml and fast-screens-50k.toml"),
     "lunar": (["lunar", "lunar-fall100"], 200.0, "benchmarks/sweeps/lunar.toml"),
+    "hardcore": (["hardcore", "hardcore-plus", "hardcore-plus-b128"], 300.0,
+                 "`td3walker train --preset NAME --seed S` (hardcore-plus-b128: with --set algorithm.batch_size=128)"),
 }
 # the shipped policies, in the README's order, with the paper's score and the best published peers
 # (the recipe in a word where the card's command sets more than its preset: the card has it whole)
