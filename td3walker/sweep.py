@@ -84,7 +84,7 @@ def _not_training_yet(signum, frame) -> None:
 def _watch_for_stop(stop_file: Path, finished: threading.Event) -> None:
     """SIGTERM this process once ``stop_file`` appears and the run's loop listens (its StopFlag):
     the run then saves its checkpoint at the end of its chunk and stops."""
-    while not finished.wait(0.5):
+    while not finished.wait(0.1):
         if stop_file.exists() and signal.getsignal(signal.SIGTERM) is not _not_training_yet:
             os.kill(os.getpid(), signal.SIGTERM)
             return
@@ -193,7 +193,8 @@ def _start_ray(address: str | None, jobs: int | None):
             # Ray starts its workers at nice 15: beside any other work a run then compiles and trains
             # many times slower (measured: docs/guide.md, "Sweeps"); at 0 it runs as `td3walker train`
             os.environ.setdefault(WORKER_NICENESS, "0")
-            ray.init(num_cpus=jobs or os.cpu_count(), object_store_memory=128 * 2**20, **options)
+            # "local": a Ray of its own, even where `ray start` left one running
+            ray.init(address="local", num_cpus=jobs or os.cpu_count(), object_store_memory=128 * 2**20, **options)
         else:
             ray.init(address=address, **options)
     except (ConnectionError, RuntimeError, ValueError) as exc:

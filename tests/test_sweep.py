@@ -15,7 +15,7 @@ import pytest
 from safetensors.numpy import load_file
 
 from td3walker.config import ConfigError
-from td3walker.sweep import check_kept
+from td3walker.sweep import check_kept, trained_steps
 from td3walker.sweep_file import parse_sweep
 from td3walker.sweep_report import render, sweep_report
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # noise), so every run uses one compiled program
 TINY = """\
 preset = "td3"
-steps = 1600
+steps = 4000
 seeds = [0, 1]
 threshold = -1400
 
@@ -62,7 +62,7 @@ def test_runs_are_every_variant_for_every_seed_with_its_budget_and_one_learner_t
     runs = sweep_of().runs()
     assert [r.name for r in runs] == RUN_NAMES
     for run in runs:
-        assert run.config.training.seed == run.seed and run.config.training.total_steps == 1600
+        assert run.config.training.seed == run.seed and run.config.training.total_steps == 4000
         assert run.config.env.id == "Pendulum-v1" and run.config.algorithm.learning_starts == 400
         assert run.config.training.learner_threads == 1 and run.config.training.preset == "td3"
 
@@ -75,11 +75,11 @@ def test_a_variant_may_name_its_own_preset_and_override_a_shared_setting():
 
 
 @pytest.mark.parametrize("change, named", [
-    (("steps = 1600", "stepz = 1600"), "unknown key 'stepz'"),
-    (("steps = 1600\n", ""), "'steps' is missing"),
+    (("steps = 4000", "stepz = 4000"), "unknown key 'stepz'"),
+    (("steps = 4000\n", ""), "'steps' is missing"),
     (("seeds = [0, 1]", "seeds = [0, 0]"), "lists a seed twice"),
     (("seeds = [0, 1]", "seeds = 3"), "'seeds' must be a list"),
-    (("steps = 1600", "steps = 0"), "'steps' must be an integer >= 1"),
+    (("steps = 4000", "steps = 0"), "'steps' must be an integer >= 1"),
     (("noise.sigma = 0.2", "noise.sigmaa = 0.2"), "[variants.noisier]: unknown key 'noise.sigmaa'"),
     (("noise.sigma = 0.2", "noise.sigma = -1.0"), "'noise.sigma' must be >= 0"),
     (("training.eval_every = 800", "training.seed = 3"), "'training.seed' is the sweep's to set"),
@@ -170,7 +170,7 @@ def wait_for(condition, timeout: float = 600.0, what: str = "") -> None:
 def test_a_sweep_trains_every_run_and_reports_them(finished_sweep):
     out, stdout = finished_sweep
     for name in RUN_NAMES:
-        assert f"started  {name} (new)" in stdout and f"finished {name}: 1,600 env steps" in stdout
+        assert f"started  {name} (new)" in stdout and f"finished {name}: 4,000 env steps" in stdout
         assert (out / name / "policy.safetensors").is_file()
     assert "4 runs trained, 0 failed" in stdout
     assert (out / "sweep.toml").read_text() == TINY
@@ -200,7 +200,9 @@ def test_a_sweep_interrupted_and_run_again_finishes_the_same_runs(finished_sweep
     stdout, _ = driver.communicate(timeout=600)
     assert driver.returncode == 130, stdout
     assert "stopping: 2 runs save their checkpoints" in stdout
-    assert "resumed by the next sweep" in stdout  # at least one run stopped mid-way
+    assert "resumed by the next sweep" in stdout
+    stopped = [name for name in RUN_NAMES if 0 < (trained_steps(out / name) or 0) < 4000]
+    assert stopped, "no run was stopped mid-way"
     again = subprocess.run(sweep_command(tmp_path / "tiny.toml", out), capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "(resume)" in again.stdout
