@@ -16,6 +16,7 @@ import logging
 import os
 import shutil
 import signal
+import socket
 import sys
 import threading
 import time
@@ -25,7 +26,7 @@ from pathlib import Path
 
 from td3walker import checkpoint
 from td3walker.config import TD3Config
-from td3walker.errors import TD3WalkerError
+from td3walker.errors import ARG, TD3WalkerError
 from td3walker.rundir import CONFIG_NAME
 from td3walker.sweep_file import SWEEP_COPY, Sweep, SweepRun
 
@@ -181,6 +182,18 @@ def _last_env_steps(episodes_csv: Path) -> int | None:
         return None
 
 
+def _check_reachable(address: str) -> None:
+    """A HOST:PORT that nothing answers at, said at once (Ray itself retries for minutes)."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return  # "auto" and other forms Ray resolves itself
+    try:
+        socket.create_connection((host, int(port)), timeout=10).close()
+    except OSError as exc:
+        raise TD3WalkerError(f"{ARG} {address}: no Ray head answers there ({exc.strerror or exc}); start one with "
+                             f"`ray start --head` and give its address", argument="address") from None
+
+
 def _start_ray(address: str | None, jobs: int | None):
     try:
         import ray
@@ -196,6 +209,7 @@ def _start_ray(address: str | None, jobs: int | None):
             # "local": a Ray of its own, even where `ray start` left one running
             ray.init(address="local", num_cpus=jobs or os.cpu_count(), object_store_memory=128 * 2**20, **options)
         else:
+            _check_reachable(address)
             ray.init(address=address, **options)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise TD3WalkerError(f"{'--address ' + address if address else 'Ray'}: cannot start ({exc})",
@@ -211,43 +225,49 @@ def run_sweep(sweep: Sweep, out: str | Path, address: str | None = None, jobs: i
     runs = sweep.runs()
     states = {run.name: check_kept(run, out / run.name) for run in runs}  # all checked before any trains
     outcome = SweepOutcome(out, finished=[r.name for r in runs if states[r.name] == "done"])
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / SWEEP_COPY).write_text(sweep.text)
-        (out / STOP_NAME).unlink(missing_ok=True)  # left by a sweep stopped before
-    except OSError as exc:
-        raise TD3WalkerError(f"--out {out}: cannot write it ({exc.strerror or exc})", argument="out") from None
     queue = [run for run in runs if states[run.name] != "done"]
-    show = Progress(len(runs), len(outcome.finished), progress)
-    show.say(f"sweep {sweep.name}: {len(runs)} runs in {out} ({len(outcome.finished)} already trained, "
-             f"{len(queue)} to train)")
-    if not queue:
-        show.close()
-        return outcome
-    ray = _start_ray(address, jobs)
+    ray = _start_ray(address, jobs) if queue else None
+    show = None
     try:
-        jobs = jobs or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        task = ray.remote(num_cpus=1, max_retries=RETRIES, max_calls=1)(train_run)
-        running: dict = {}  # object ref -> run
         try:
-            while queue or running:
-                while queue and len(running) < jobs:
-                    run = queue.pop(0)
-                    ref = task.remote(str(out / run.name), run.config.to_toml(), str(out / STOP_NAME))
-                    running[ref] = run
-                    show.say(f"started  {run.name} ({states[run.name].replace('restart', 'new')})")
-                ready, _ = ray.wait(list(running), num_returns=1, timeout=2.0)
-                for ref in ready:
-                    _collect(ray, ref, running.pop(ref), outcome, show)
-                show.update({r.name: out / r.name for r in running.values()}, len(queue))
-        except KeyboardInterrupt:
-            outcome.interrupted = True
-            _stop_running(ray, running, out, outcome, show)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / SWEEP_COPY).write_text(sweep.text)
+            (out / STOP_NAME).unlink(missing_ok=True)  # left by a sweep stopped before
+        except OSError as exc:
+            raise TD3WalkerError(f"{ARG} {out}: cannot write it ({exc.strerror or exc})", argument="out") from None
+        show = Progress(len(runs), len(outcome.finished), progress)
+        show.say(f"sweep {sweep.name}: {len(runs)} runs in {out} ({len(outcome.finished)} already trained, "
+                 f"{len(queue)} to train)")
+        if ray is not None:
+            _run_queue(ray, queue, states, out, jobs, outcome, show)
     finally:
-        show.close()
-        (out / STOP_NAME).unlink(missing_ok=True)
-        ray.shutdown()
+        if show is not None:
+            show.close()
+        if ray is not None:
+            (out / STOP_NAME).unlink(missing_ok=True)
+            ray.shutdown()
     return outcome
+
+
+def _run_queue(ray, queue: list[SweepRun], states: dict[str, str], out: Path, jobs: int | None,
+               outcome: SweepOutcome, show: Progress) -> None:
+    """Keep ``jobs`` runs going until the queue is trained (Ctrl-C: stop them cleanly)."""
+    jobs = jobs or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    task = ray.remote(num_cpus=1, max_retries=RETRIES, max_calls=1)(train_run)
+    running: dict = {}  # object ref -> run
+    try:
+        while queue or running:
+            while queue and len(running) < jobs:
+                run = queue.pop(0)
+                running[task.remote(str(out / run.name), run.config.to_toml(), str(out / STOP_NAME))] = run
+                show.say(f"started  {run.name} ({states[run.name].replace('restart', 'new')})")
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=2.0)
+            for ref in ready:
+                _collect(ray, ref, running.pop(ref), outcome, show)
+            show.update({r.name: out / r.name for r in running.values()}, len(queue))
+    except KeyboardInterrupt:
+        outcome.interrupted = True
+        _stop_running(ray, running, out, outcome, show)
 
 
 def _collect(ray, ref, run: SweepRun, outcome: SweepOutcome, show: Progress) -> None:

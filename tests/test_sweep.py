@@ -105,6 +105,17 @@ def test_the_cli_refuses_a_bad_sweep_file_in_one_line(tmp_path):
     assert missing.returncode == 2 and "is not a directory of sweep runs" in missing.stderr
 
 
+def test_an_address_where_no_ray_head_answers_is_said_at_once(tmp_path):
+    pytest.importorskip("ray")
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = subprocess.run([sys.executable, "-m", "td3walker.cli", "sweep", str(tmp_path / "tiny.toml"), "--address",
+                          "127.0.0.1:1", "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    (line,) = out.stderr.strip().splitlines()
+    assert line.startswith("td3walker: error: --address 127.0.0.1:1: no Ray head answers there")
+    assert not (tmp_path / "out").exists()  # nothing written
+
+
 def test_a_kept_run_with_other_settings_stops_the_sweep(tmp_path):
     run = sweep_of().runs()[0]
     assert check_kept(run, tmp_path / "absent") == "new"
