@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import signal
 import socket
 import sys
@@ -27,7 +26,7 @@ from pathlib import Path
 from td3walker import checkpoint
 from td3walker.config import TD3Config
 from td3walker.errors import ARG, TD3WalkerError
-from td3walker.rundir import CONFIG_NAME
+from td3walker.rundir import CONFIG_NAME, LOCK_NAME
 from td3walker.sweep_file import SWEEP_COPY, Sweep, SweepRun
 
 STOP_NAME = ".stop"
@@ -59,7 +58,11 @@ def check_kept(run: SweepRun, run_dir: Path) -> str:
     """'new', 'restart' (never checkpointed), 'resume' or 'done'; a TD3WalkerError when the
     directory holds a run of other settings (only a budget below the sweep's may differ)."""
     if not (run_dir / CONFIG_NAME).is_file():
-        return "new"
+        held = sorted(p.name for p in run_dir.iterdir() if p.name != LOCK_NAME) if run_dir.is_dir() else []
+        if held or (run_dir.exists() and not run_dir.is_dir()):
+            raise TD3WalkerError(f"{run_dir} is in the sweep's way: it holds no run ({CONFIG_NAME}) but "
+                                 f"{', '.join(held[:3]) or 'is a file'}; move it away")
+        return "new"  # or created and stopped before its config was written: only its lock file
     kept = _flat(TD3Config.from_toml(run_dir / CONFIG_NAME))
     wanted = _flat(run.config)
     steps = trained_steps(run_dir)
@@ -105,8 +108,9 @@ def train_run(run_dir: str, config_toml: str, stop_file: str) -> dict:
     threading.Thread(target=_watch_for_stop, args=(Path(stop_file), finished), daemon=True).start()
     try:
         state = check_kept(SweepRun("", 0, config), path)
-        if state == "new" and path.exists():
-            shutil.rmtree(path)  # no config.toml: created and killed at once, it holds nothing of a run
+        if state == "new" and path.exists():  # created and killed before its config: only its lock
+            (path / LOCK_NAME).unlink(missing_ok=True)
+            path.rmdir()
         if state == "done":
             evals = read_run(path)[1]
             return {"state": "kept", "env_steps": trained_steps(path), "interrupted": False,

@@ -120,6 +120,11 @@ def test_a_kept_run_with_other_settings_stops_the_sweep(tmp_path):
     run = sweep_of().runs()[0]
     assert check_kept(run, tmp_path / "absent") == "new"
     (tmp_path / run.name).mkdir()
+    (tmp_path / run.name / ".lock").write_text("123\n")
+    assert check_kept(run, tmp_path / run.name) == "new"  # stopped before its config was written
+    (tmp_path / run.name / "notes.txt").write_text("mine")
+    with pytest.raises(Exception, match="is in the sweep's way: it holds no run .config.toml. but notes.txt"):
+        check_kept(run, tmp_path / run.name)
     (tmp_path / run.name / "config.toml").write_text(run.config.to_toml())
     assert check_kept(run, tmp_path / run.name) == "restart"  # never checkpointed: trained again
     (tmp_path / run.name / "config.toml").write_text(run.config.override("algorithm.tau", 0.01).to_toml())
