@@ -22,6 +22,7 @@ def throughput():
         sys.path.remove(str(BENCHMARKS))
 
 
+@pytest.mark.slow
 def test_throughput_times_an_update_and_counts_its_flops(throughput):
     small_seconds, small_flops = throughput.update_seconds_and_flops(8, n_chunks=1, chunk=4)
     _, wide_flops = throughput.update_seconds_and_flops(16, n_chunks=1, chunk=4)

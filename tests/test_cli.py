@@ -25,6 +25,7 @@ def walker_run(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_train_smoke_writes_every_file(walker_run):
     for name in RUN_FILES:
         assert (walker_run / name).is_file(), name
@@ -152,6 +153,7 @@ def run_cli(argv):
         return exc.code
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_and_exits_130(tmp_path):
     run_dir = tmp_path / "run"
     cmd = [sys.executable, "-m", "td3walker.cli", "train", "--steps", "100000", "--eval-every", "0",

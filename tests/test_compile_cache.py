@@ -1,5 +1,6 @@
 """The compile cache: a second run loads the learner JAX compiled for the first, and learns the same."""
 
+import pytest
 import os
 import subprocess
 import sys
@@ -36,6 +37,7 @@ def learner_programs(cache):
     return [name for name in os.listdir(cache) if name.startswith("jit_learn") and name.endswith("-cache")]
 
 
+@pytest.mark.slow
 def test_a_second_run_loads_the_compiled_learner_and_trains_bit_for_bit_the_same(tmp_path):
     cache = tmp_path / "cache"
     hits, _ = train(tmp_path / "first", TD3WALKER_COMPILE_CACHE=str(cache))
@@ -49,6 +51,7 @@ def test_a_second_run_loads_the_compiled_learner_and_trains_bit_for_bit_the_same
     assert first.keys() == second.keys() and all((first[k] == second[k]).all() for k in first)
 
 
+@pytest.mark.slow
 def test_off_keeps_no_cache_and_a_directory_that_cannot_be_made_is_named_in_a_warning(tmp_path):
     home = tmp_path / "home"
     hits, _ = train(tmp_path / "off", TD3WALKER_COMPILE_CACHE="off", HOME=str(home), XDG_CACHE_HOME="")
@@ -61,6 +64,7 @@ def test_off_keeps_no_cache_and_a_directory_that_cannot_be_made_is_named_in_a_wa
     assert (tmp_path / "bad" / "policy.safetensors").exists()  # the run went on without a cache
 
 
+@pytest.mark.slow
 def test_the_default_directory_is_in_the_users_cache_and_jaxs_own_setting_wins(tmp_path):
     train(tmp_path / "default", XDG_CACHE_HOME=str(tmp_path / "xdg"))
     assert len(learner_programs(tmp_path / "xdg" / "td3walker" / "xla")) == 1

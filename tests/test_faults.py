@@ -48,6 +48,7 @@ def wait_for(condition, seconds=120):
     return False
 
 
+@pytest.mark.slow
 @ROOT_ONLY
 def test_a_disk_that_fills_mid_run_stops_it_with_one_line_and_keeps_the_last_checkpoint(tmp_path):
     settings = config().override("training.checkpoint_every", 1000).override("training.total_steps", 50_000)
@@ -86,6 +87,7 @@ def test_writing_a_policy_to_a_read_only_disk_is_one_line(tmp_path, capsys):
         assert "Read-only file system" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_a_stop_signal_while_a_checkpoint_waits_for_an_evaluation_writes_it_within_seconds(tmp_path):
     """A container's stop: SIGTERM, then SIGKILL 10 s later. The periodic checkpoint at 1000 env
     steps waits for the evaluation started there (2,000 Pendulum episodes: a minute or more)."""
@@ -207,6 +209,7 @@ def test_a_run_stopped_before_its_first_checkpoint_says_what_to_do_and_restarts(
     assert "has a checkpoint: continue it with --resume" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_compile_cache_needs_a_home_and_refuses_a_directory_others_can_write(tmp_path):
     from pathlib import Path
 

@@ -57,6 +57,7 @@ def episode_rows(run_dir):
 # policy_ema_steps 400: the moving average of the actor is restored and goes on as in the straight
 # run; updates_per_step 1.5: a chunk of 50 env steps owes 75 updates, one of them left to wait
 # for the next chunk's group, across the checkpoint
+@pytest.mark.slow
 @pytest.mark.parametrize("policy_ema_steps, updates_per_step", [(0, 1.0), (400, 1.0), (0, 1.5)])
 def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, policy_ema_steps, updates_per_step):
     settings = config(policy_ema_steps, updates_per_step)
@@ -254,6 +255,7 @@ def test_a_second_signal_skips_the_evaluation_being_waited_for_and_the_run_is_sa
     assert td3walker.resume(tmp_path / "run", tensorboard=False).env_steps == 5000
 
 
+@pytest.mark.slow
 def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
     straight = config().override("training.total_steps", 3000)
     td3walker.train(straight, tmp_path / "straight", tensorboard=False)
@@ -264,6 +266,7 @@ def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
         {k: v for k, v in loop_b.items() if k != "wall_seconds"}
 
 
+@pytest.mark.slow
 def test_resume_rebuilds_an_unfinished_bipedal_walker_episode_exactly(tmp_path):
     # the Box2D world of a resumed run is new; the straight run's has played the episodes before
     walker = config().override("env.id", "BipedalWalker-v3").override("training.eval_every", 0)
@@ -276,6 +279,7 @@ def test_resume_rebuilds_an_unfinished_bipedal_walker_episode_exactly(tmp_path):
     assert_same_arrays(tmp_path / "straight", tmp_path / "source")
 
 
+@pytest.mark.slow
 def test_branch_changes_settings_in_a_new_directory_and_leaves_the_source(tmp_path):
     source = tmp_path / "source"
     td3walker.train(config().override("training.total_steps", 2000), source, tensorboard=False)

@@ -56,6 +56,7 @@ HARDCORE_PLUS = {"training.total_steps": 1600, "algorithm.learning_starts": 800,
     ("walker-fast", WALKER_FAST, "walker-fast-short.json"),
     ("hardcore-plus", HARDCORE_PLUS, "hardcore-plus-short.json"),
 ])
+@pytest.mark.slow
 def test_a_short_run_computes_what_the_code_before_the_redesign_computed(tmp_path, preset, settings, fixture):
     if cpu() != FIXTURE_CPU:
         pytest.skip(f"the fixtures were written on {FIXTURE_CPU}, this is {cpu()}: its rounding may differ")

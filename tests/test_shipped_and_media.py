@@ -42,6 +42,7 @@ def test_unknown_env_id_has_no_shipped_policy():
     assert set(SHIPPED_POLICIES) == {"BipedalWalker-v3", "BipedalWalkerHardcore-v3", "LunarLanderContinuous-v3"}
 
 
+@pytest.mark.slow
 def test_demo_writes_a_video(tmp_path, capsys):
     out = tmp_path / "demo.mp4"
     assert main(["demo", "--out", str(out)]) == 0

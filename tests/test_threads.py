@@ -33,6 +33,7 @@ def xla_threads(n: int) -> tuple[int, bool]:
 
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
                     reason="needs a process that may run on two cores or more")
+@pytest.mark.slow
 def test_one_learner_thread_in_a_fresh_process_and_every_core_left_to_the_rest():
     default, _ = xla_threads(0)
     if default == 0:
