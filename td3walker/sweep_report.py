@@ -76,7 +76,10 @@ def sweep_runs(folder: Path, variants: list[str] | None = None) -> list[tuple[st
 
 def _sweep_copy(folder: Path) -> dict:
     path = folder / SWEEP_COPY
-    return tomllib.loads(path.read_text()) if path.is_file() else {}
+    try:
+        return tomllib.loads(path.read_text()) if path.is_file() else {}
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise TD3WalkerError(f"{path}: not valid TOML ({exc})") from None
 
 
 def _sweep_order(folder: Path) -> list[str]:
