@@ -48,22 +48,26 @@ def card_facts(name: str) -> dict[str, str]:
     header, _, row = re.search(r"\n(\| mean \+- std .*\|)\n(\|---.*\|)\n(\|.*\|)\n", text).groups()
     cells = dict(zip([c.strip() for c in header.strip("|").split("|")], [c.strip() for c in row.strip("|").split("|")]))
     preset, seed = re.search(r"- preset `([\w-]+)`, seed (\d+)", text).groups()
+    command = re.search(r"- command: `(.*)`\n", text).group(1)
     steps, hours = re.search(r"- whole run: (\d+) env steps, \d+ episodes \(the last one ended at\s+([\d.]+) h wall\)",
                              text).groups()
     failures = next(key for key in cells if key in ("fall rate", "crash rate"))
     return {"score": cells["mean +- std"], "failures": f"{cells[failures]}{' crashes' if 'crash' in failures else ''}",
-            "preset": preset, "seed": seed, "steps": int(steps), "hours": float(hours)}
+            "preset": preset, "seed": seed, "steps": int(steps), "hours": float(hours), "command": command}
 
 
 def results_table(links: bool = True) -> str:
-    """The README's table (``links``: to the cards, from the repository's root) or the site's."""
-    lines = ["| env | policy | 100 fresh episodes | falls | trained | paper | peers |", "|---|---|---|---|---|---|---|"]
+    """The README's table (``links``: to the cards, from the repository's root) or the site's, with each
+    policy's whole command."""
+    header = ["env", "policy", "100 fresh episodes", "falls", "trained", "paper", "peers"] + ([] if links else ["command"])
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, env_id, recipe, paper, peers in SHIPPED:
         c = card_facts(name)
         steps = f"{c['steps'] / 1e6:.2f}M" if c["steps"] >= 1_000_000 else f"{c['steps'] // 1000}k"
         shipped = f"[shipped](td3walker/policies/{name}.md)" if links else f"shipped ({name}.md)"
         lines.append(f"| {env_id} | {shipped} ({recipe or '`' + c['preset'] + '`'}, seed {c['seed']}) | "
-                     f"{c['score']} | {c['failures']} | {steps} env steps, {c['hours']:.2f} h | {paper} | {peers} |")
+                     f"{c['score']} | {c['failures']} | {steps} env steps, {c['hours']:.2f} h | {paper} | {peers} |"
+                     + ("" if links else f" `{c['command']}` |"))
     return "\n".join(lines) + "\n"
 
 
