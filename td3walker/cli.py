@@ -404,10 +404,10 @@ def cmd_sweep(args) -> int:
     sweep = load_sweep(args.file)
     outcome = run_sweep(sweep, args.out or Path("runs") / "sweeps" / sweep.name, args.address, args.jobs,
                         progress=not args.quiet)
-    if outcome.interrupted:
-        return EXIT_INTERRUPTED
     for name, message in outcome.failed.items():
         print(f"td3walker: {name} failed: {message}", file=sys.stderr)
+    if outcome.interrupted:
+        return EXIT_INTERRUPTED
     print(f"sweep {sweep.name}: {len(outcome.finished)} runs trained, {len(outcome.failed)} failed; "
           f"table: td3walker sweep report {outcome.out}")
     return 1 if outcome.failed else 0
