@@ -257,3 +257,16 @@ def test_the_report_reads_the_committed_runs():
     assert variants[0].solved == sum(r.env_steps is not None for r in runs if r.variant == "lunar")
     with pytest.raises(Exception, match="no runs of variant 'nope'"):
         sweep_report(folder, variants=["nope"])
+
+
+@pytest.mark.slow
+def test_a_run_that_fails_is_named_and_the_others_finish(tmp_path):
+    pytest.importorskip("ray")
+    text = TINY.replace("[variants.noisier]\nnoise.sigma = 0.2", '[variants.nowhere]\nenv.id = "NoSuchTask-v0"')
+    (tmp_path / "tiny.toml").write_text(text.replace("seeds = [0, 1]", "seeds = [0]"))
+    out = subprocess.run(sweep_command(tmp_path / "tiny.toml", tmp_path / "out"), capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "finished plain-seed0: 4,000 env steps" in out.stdout and "1 runs trained, 1 failed" in out.stdout
+    (line,) = [line for line in out.stderr.splitlines() if line.startswith("td3walker:")]
+    assert line.startswith("td3walker: nowhere-seed0 failed: ") and "NoSuchTask-v0" in line
