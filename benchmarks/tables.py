@@ -35,8 +35,10 @@ SWEEP_TABLES = {
 # the shipped policies, in the README's order, with the paper's score and the best published peers
 # (the recipe in a word where the card's command sets more than its preset: the card has it whole)
 SHIPPED = [
-    ("bipedalwalker-v3", "BipedalWalker-v3", "`walker-plus` recipe", "318.6", "RL Zoo TQC 329.8"),
-    ("bipedalwalkerhardcore-v3", "BipedalWalkerHardcore-v3", "`hardcore-plus` at batch 128", "~280 after > 10 h", "RL Zoo best 235.2"),
+    ("bipedalwalker-v3", "BipedalWalker-v3", "`walker-plus` recipe", "318.6",
+     "RL Zoo TD3 306.0 at 1M, TQC 329.8 at 500k"),
+    ("bipedalwalkerhardcore-v3", "BipedalWalkerHardcore-v3", "`hardcore-plus` at batch 128", "~280 after > 10 h",
+     "RL Zoo TD3 -98.1 at 10M, TQC 235.2 at 2M"),
     ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "", "(future work)",
      "RL Zoo (v2) TD3 207.5 at 300k, SAC 260.4 and TQC 278.0 at 500k"),
 ]
