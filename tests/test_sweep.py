@@ -79,6 +79,7 @@ def test_a_variant_may_name_its_own_preset_and_override_a_shared_setting():
     (("steps = 4000\n", ""), "'steps' is missing"),
     (("seeds = [0, 1]", "seeds = [0, 0]"), "lists a seed twice"),
     (("seeds = [0, 1]", "seeds = 3"), "'seeds' must be a list"),
+    (("seeds = [0, 1]", "seeds = []"), "'seeds' must be a list of seeds"),
     (("steps = 4000", "steps = 0"), "'steps' must be an integer >= 1"),
     (("noise.sigma = 0.2", "noise.sigmaa = 0.2"), "[variants.noisier]: unknown key 'noise.sigmaa'"),
     (("noise.sigma = 0.2", "noise.sigma = -1.0"), "'noise.sigma' must be >= 0"),
