@@ -28,7 +28,8 @@ SWEEP_TABLES = {
                  "benchmarks/sweeps/ablation.toml"),
     "v3-presets": (["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
                    "benchmarks/sweeps/v3-candidates-300k.toml and fast-screens-50k.toml"),
-    "lunar": (["lunar", "lunar-fall100"], 200.0, "benchmarks/sweeps/lunar.toml"),
+    "lunar": (["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
+              "benchmarks/sweeps/lunar.toml"),
     "hardcore": (["hardcore", "hardcore-plus", "hardcore-plus-b128"], 300.0,
                  "`td3walker train --preset NAME --seed S` (hardcore-plus-b128: with --set algorithm.batch_size=128)"),
 }
