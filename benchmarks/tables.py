@@ -74,16 +74,23 @@ def results_table(links: bool = True) -> str:
     return "\n".join(lines) + "\n"
 
 
-def sweep_table(name: str) -> str:
+def sweep_reports() -> dict[str, tuple]:
+    """Each sweep table's (variant rows, run rows), read once for its table and its plot."""
+    return {name: sweep_report(RUNS, threshold, variants) for name, (variants, threshold, _) in SWEEP_TABLES.items()}
+
+
+def sweep_table(name: str, report: tuple) -> str:
     variants, threshold, source = SWEEP_TABLES[name]
-    rows, runs = sweep_report(RUNS, threshold, variants)
+    rows, runs = report
     command = f"td3walker sweep report benchmarks/learning-runs --variants {' '.join(variants)} --threshold {threshold:g}"
     return (render(rows, runs, markdown=True, per_run=False) + "\n\n"
             f"Runs: {source}. This table: `{command} --markdown`.\n")
 
 
-def tables() -> dict[str, str]:
-    return {"results": results_table(), "results-site": results_table(links=False), **{name: sweep_table(name) for name in SWEEP_TABLES}}
+def tables(reports: dict[str, tuple] | None = None) -> dict[str, str]:
+    reports = reports or sweep_reports()
+    return {"results": results_table(), "results-site": results_table(links=False),
+            **{name: sweep_table(name, report) for name, report in reports.items()}}
 
 
 def rebuilt(text: str, built: dict[str, str], where: str) -> str:
@@ -112,7 +119,8 @@ def main() -> int:
     parser.add_argument("--plots", action="store_true", help="also redraw each sweep table's curves (docs/*.png)")
     args = parser.parse_args()
     files = [ROOT / "README.md", ROOT / "docs" / "benchmarks.md"]
-    built = tables()
+    reports = sweep_reports()
+    built = tables(reports)
     if args.check:
         differ = stale(files, built)
         for item in differ:
@@ -121,8 +129,7 @@ def main() -> int:
     for path in files:
         path.write_text(rebuilt(path.read_text(), built, str(path)))
     if args.plots:
-        for name, (variants, threshold, _) in SWEEP_TABLES.items():
-            rows, runs = sweep_report(RUNS, threshold, variants)
+        for name, (rows, runs) in reports.items():
             plot_sweep(rows, runs, ROOT / "docs" / f"benchmarks-{name}.png", title=name)
     print(f"rebuilt {len(built)} tables in {', '.join(str(p.relative_to(ROOT)) for p in files)}")
     return 0

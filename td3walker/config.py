@@ -183,6 +183,10 @@ class TD3Config:
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return dataclasses.asdict(self)
 
+    def flat(self) -> dict[str, Any]:
+        """Every setting by its ``section.key`` name."""
+        return {f"{section}.{key}": value for section, table in self.to_dict().items() for key, value in table.items()}
+
     def to_toml(self) -> str:
         return tomli_w.dumps(self.to_dict())
 

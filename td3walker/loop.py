@@ -395,7 +395,7 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
     config = TD3Config.from_toml(config_file, base=base) if config_file is not None else base
     for key, value in changes or []:
         config = config.override(key, value)
-    old, new = _flat(base), _flat(config)
+    old, new = base.flat(), config.flat()
     fixed = [f"{key} (it fixes {why})" for key, why in BRANCH_FIXED.items() if old[key] != new[key]]
     if fixed:
         raise TD3WalkerError(f"a branch cannot change {'; '.join(fixed)}")
@@ -405,7 +405,3 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
     changed = {key: [old[key], new[key]] for key in new if old[key] != new[key]}
     copy_for_branch(source, run_dir, config, {"source": str(source.resolve()), "changed": changed})
     return resume(run_dir, None, progress, tensorboard)
-
-
-def _flat(config: TD3Config) -> dict[str, object]:
-    return {f"{section}.{key}": value for section, table in config.to_dict().items() for key, value in table.items()}

@@ -53,17 +53,23 @@ class RunReport:
     snapshot_milestones: list[Milestone] = field(default_factory=list)  # on the snapshots' finer grid
 
 
+# per task family: (the score that counts as solving it, gymnasium's; the thresholds a report shows)
+TASK_SCORES = {"BipedalWalker": (300.0, WALKER_THRESHOLDS), "LunarLander": (200.0, LANDER_THRESHOLDS)}
+
+
+def _task_scores(env_id: str) -> tuple[float, tuple[float, ...]] | None:
+    return next((scores for family, scores in TASK_SCORES.items() if env_id.startswith(family)), None)
+
+
 def solved_score(env_id: str) -> float | None:
-    """The score that counts as solving the task (gymnasium's): 300 on the walkers, 200 on the lander."""
-    if env_id.startswith("BipedalWalker"):
-        return 300.0
-    return 200.0 if env_id.startswith("LunarLander") else None
+    """The score that counts as solving the task: 300 on the walkers, 200 on the lander."""
+    scores = _task_scores(env_id)
+    return scores[0] if scores else None
 
 
 def default_thresholds(env_id: str) -> tuple[float, ...] | None:
-    if env_id.startswith("BipedalWalker"):
-        return WALKER_THRESHOLDS
-    return LANDER_THRESHOLDS if env_id.startswith("LunarLander") else None
+    scores = _task_scores(env_id)
+    return scores[1] if scores else None
 
 
 def milestones(rows: list[dict], thresholds, episodes_rows: list[dict], clock: str = "wall_seconds") -> list[Milestone]:

@@ -49,9 +49,8 @@ def trained_steps(run_dir: Path) -> int | None:
 NOT_COMPARED = ("training.learner_threads",)
 
 
-def _flat(config: TD3Config) -> dict[str, object]:
-    return {f"{s}.{k}": v for s, table in config.to_dict().items() for k, v in table.items()
-            if f"{s}.{k}" not in NOT_COMPARED}
+def _compared(config: TD3Config) -> dict[str, object]:
+    return {key: value for key, value in config.flat().items() if key not in NOT_COMPARED}
 
 
 def check_kept(run: SweepRun, run_dir: Path) -> str:
@@ -63,8 +62,8 @@ def check_kept(run: SweepRun, run_dir: Path) -> str:
             raise TD3WalkerError(f"{run_dir} is in the sweep's way: it holds no run ({CONFIG_NAME}) but "
                                  f"{', '.join(held[:3]) or 'is a file'}; move it away")
         return "new"  # or created and stopped before its config was written: only its lock file
-    kept = _flat(TD3Config.from_toml(run_dir / CONFIG_NAME))
-    wanted = _flat(run.config)
+    kept = _compared(TD3Config.from_toml(run_dir / CONFIG_NAME))
+    wanted = _compared(run.config)
     steps = trained_steps(run_dir)
     if steps is not None and steps >= wanted["training.total_steps"]:
         wanted["training.total_steps"] = kept["training.total_steps"]  # trained past the budget: as good
@@ -115,10 +114,8 @@ def train_run(run_dir: str, config_toml: str, stop_file: str) -> dict:
             evals = read_run(path)[1]
             return {"state": "kept", "env_steps": trained_steps(path), "interrupted": False,
                     "best_eval": max((row["mean"] for row in evals), default=None)}
-        total = config.training.total_steps
         result = (api.train(config, path) if state == "new" else api.restart(path) if state == "restart"
-                  else api.resume(path, total if total > TD3Config.from_toml(path / CONFIG_NAME).training.total_steps
-                                  else None))
+                  else api.resume(path, config.training.total_steps))  # check_kept: the kept budget is not above it
         return {"state": "resumed" if state == "resume" else "trained", "env_steps": result.env_steps,
                 "best_eval": result.best_eval, "interrupted": result.interrupted,
                 "wall_seconds": result.wall_seconds}

@@ -33,6 +33,7 @@ from td3walker.reports import solved_score
 SWEEP_COPY = "sweep.toml"  # the sweep file as run, kept beside its runs (the report reads it)
 KEYS = ("preset", "steps", "seeds", "threshold", "set", "variants")
 VARIANT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+RUN_NAME = re.compile(r"(?P<variant>.+)-seed(?P<seed>\d+)")  # a run's directory: SweepRun.name
 SWEEP_DEFAULTS = {"training.learner_threads": 1}  # one learner thread per run, as a run has one CPU
 
 
@@ -127,7 +128,7 @@ def parse_sweep(text: str, name: str, source: str) -> Sweep:
     variants = {}
     for variant, table in variants_table.items():
         where = f"{source} [variants.{variant}]"
-        if not VARIANT_NAME.fullmatch(variant) or re.search(r"-seed\d+$", variant):
+        if not VARIANT_NAME.fullmatch(variant) or RUN_NAME.fullmatch(variant):
             raise ConfigError(f"{where}: a variant's name is letters, digits, '.', '_' and '-' (and does not end "
                               f"in -seedN), got '{variant}'")
         if not isinstance(table, dict):

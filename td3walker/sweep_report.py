@@ -8,7 +8,6 @@ does), and the sweep file as it ran (``sweep.toml``: its threshold and its varia
 from __future__ import annotations
 
 import math
-import re
 import statistics
 import tomllib
 from dataclasses import dataclass
@@ -18,9 +17,7 @@ from td3walker.config import TD3Config
 from td3walker.errors import TD3WalkerError
 from td3walker.logs import is_run_dir, read_run
 from td3walker.reports import milestones, solved_score, table
-from td3walker.sweep_file import SWEEP_COPY
-
-RUN_NAME = re.compile(r"(?P<variant>.+)-seed(?P<seed>\d+)")
+from td3walker.sweep_file import RUN_NAME, SWEEP_COPY
 
 
 @dataclass(frozen=True)
