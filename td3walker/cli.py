@@ -178,6 +178,20 @@ def _add_sweep_report(sub) -> None:
     report.add_argument("--plot", metavar="FILE.png", help="also plot the curves, a band over each variant's seeds")
 
 
+def _add_tune(sub) -> None:
+    tune = sub.add_parser("tune", help="search settings with Optuna on Ray Tune, then train the best on every seed",
+                          description="Search the ranges of a tune file's [search] with Optuna's sampler through Ray "
+                          "Tune, each trial a run on the file's first seed, the poor ones stopped early (ASHA); then "
+                          "train the best settings and the preset as it is on every seed (a sweep, OUT/confirm) and "
+                          "report both. Stopped, the same command goes on.")
+    tune.add_argument("file", metavar="FILE.toml", help="the tune file (see benchmarks/sweeps/tune-*.toml)")
+    tune.add_argument("--out", metavar="DIR", help="where the trials go (default: runs/tune/NAME, NAME the file's stem)")
+    tune.add_argument("--address", metavar="ADDR", help="a Ray cluster's head, started with `ray start --head` "
+                      "(default: Ray on this machine alone)")
+    tune.add_argument("--jobs", type=_positive_int, metavar="N", help="trials at once (default: one per CPU)")
+    tune.add_argument("--quiet", action="store_true", help="no progress bar while the best settings are confirmed")
+
+
 def _add_presets(sub) -> None:
     sub.add_parser("presets", help="list the presets", description="List the shipped presets.")
 
@@ -196,13 +210,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_export(sub)
     _add_sweep(sub)
     _add_sweep_report(sub)
+    _add_tune(sub)
     _add_presets(sub)
     return parser
 
 
 def cmd_train(args) -> int:
     from td3walker.api import branch, restart, resume, train
-    from td3walker.config import DEFAULT_PRESET, GENERIC_PRESET, TASK_PRESETS, TD3Config, parse_override
+    from td3walker.config import parse_override
 
     if args.restart:
         given = [flag for flag, value in (("--resume", args.resume), ("--preset", args.preset), ("--env", args.env),
@@ -233,6 +248,13 @@ def cmd_train(args) -> int:
             raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(branchable)}, "
                                  f"or add --run-dir NEW_DIR to branch it with these settings")
         return _report(resume(args.resume, args.steps, progress=not args.quiet))
+    return _report(train(train_config(args), args.run_dir, progress=not args.quiet))
+
+
+def train_config(args) -> "TD3Config":
+    """A new run's config from `train`'s arguments: preset, --config, each --set, then the flags."""
+    from td3walker.config import DEFAULT_PRESET, GENERIC_PRESET, TASK_PRESETS, TD3Config, parse_override
+
     if args.env is not None and args.preset is None:  # the task's own preset, else plain TD3
         config = TD3Config.preset(TASK_PRESETS.get(args.env, GENERIC_PRESET))
     else:
@@ -247,7 +269,7 @@ def cmd_train(args) -> int:
                        ("training.eval_every", args.eval_every)):
         if value is not None:
             config = config.override(key, value)
-    return _report(train(config, args.run_dir, progress=not args.quiet))
+    return config
 
 
 def _report(result) -> int:
@@ -398,12 +420,17 @@ def cmd_average(args) -> int:
 def cmd_sweep(args) -> int:
     from pathlib import Path
 
-    from td3walker.sweep import run_sweep
     from td3walker.sweep_file import load_sweep
 
     sweep = load_sweep(args.file)
-    outcome = run_sweep(sweep, args.out or Path("runs") / "sweeps" / sweep.name, args.address, args.jobs,
-                        progress=not args.quiet)
+    return _sweep_and_say(sweep, args.out or Path("runs") / "sweeps" / sweep.name, args)
+
+
+def _sweep_and_say(sweep, out, args) -> int:
+    """Run a sweep; name its failed runs; its exit code."""
+    from td3walker.sweep import run_sweep
+
+    outcome = run_sweep(sweep, out, args.address, args.jobs, progress=not args.quiet)
     for name, message in outcome.failed.items():
         print(f"td3walker: {name} failed: {message}", file=sys.stderr)
     if outcome.interrupted:
@@ -411,6 +438,44 @@ def cmd_sweep(args) -> int:
     print(f"sweep {sweep.name}: {len(outcome.finished)} runs trained, {len(outcome.failed)} failed; "
           f"table: td3walker sweep report {outcome.out}")
     return 1 if outcome.failed else 0
+
+
+def cmd_tune(args) -> int:
+    from pathlib import Path
+
+    from td3walker.sweep_report import render, sweep_report
+    from td3walker.tune_file import load_tune
+
+    spec = load_tune(args.file)  # checked whole before Ray starts
+    try:
+        from td3walker.tune import CONFIRM, render_trials, run_tune
+    except ImportError as exc:
+        raise TD3WalkerError(f"td3walker tune runs on Ray Tune and Optuna ({exc.name} is not installed): "
+                             f"pip install 'td3walker[sweep]'") from None
+    out = Path(args.out or Path("runs") / "tune" / spec.name)
+    outcome = run_tune(spec, out, args.address, args.jobs)
+    print(render_trials(outcome, spec))
+    if outcome.interrupted:
+        print("td3walker: tune interrupted; run the same command to go on", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if outcome.best is None:
+        print("td3walker: no trial reported an evaluation: nothing to confirm", file=sys.stderr)
+        return 1
+    best = outcome.best
+    note = (f"The best settings of `td3walker tune {args.file}` (trial {best.trial_id}: mean evaluation {best.score:.1f} "
+            f"over {best.env_steps:,} env steps on seed {spec.seeds[0]}),\nbeside the preset as it is, on every seed.")
+    text, sweep = spec.confirm_sweep(best.params, note)
+    try:
+        (outcome.out / f"{CONFIRM}.toml").write_text(text)
+    except OSError as exc:
+        raise TD3WalkerError(f"--out {outcome.out}: cannot write it ({exc.strerror or exc})") from None
+    print(f"\nbest: {', '.join(f'{k} = {v!r}' for k, v in best.params.items())}; confirming it on seeds "
+          f"{', '.join(map(str, spec.seeds))}: {outcome.out / (CONFIRM + '.toml')}")
+    code = _sweep_and_say(sweep, outcome.out / CONFIRM, args)
+    if code == 0:
+        print()
+        print(render(*sweep_report(outcome.out / CONFIRM), per_run=False))
+    return code
 
 
 def cmd_sweep_report(args) -> int:
@@ -455,7 +520,7 @@ def cmd_presets(args) -> int:
 
 COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "compare": cmd_compare, "report": cmd_report,
             "demo": cmd_demo, "plot": cmd_plot, "average": cmd_average, "export": cmd_export, "sweep": cmd_sweep,
-            "sweep-report": cmd_sweep_report, "presets": cmd_presets}
+            "sweep-report": cmd_sweep_report, "tune": cmd_tune, "presets": cmd_presets}
 
 
 def main(argv: list[str] | None = None) -> int:

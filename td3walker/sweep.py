@@ -195,7 +195,7 @@ def _check_reachable(address: str) -> None:
                              f"`ray start --head` and give its address", argument="address") from None
 
 
-def _start_ray(address: str | None, jobs: int | None):
+def start_ray(address: str | None, jobs: int | None):
     try:
         import ray
     except ImportError:
@@ -227,7 +227,7 @@ def run_sweep(sweep: Sweep, out: str | Path, address: str | None = None, jobs: i
     states = {run.name: check_kept(run, out / run.name) for run in runs}  # all checked before any trains
     outcome = SweepOutcome(out, finished=[r.name for r in runs if states[r.name] == "done"])
     queue = [run for run in runs if states[run.name] != "done"]
-    ray = _start_ray(address, jobs) if queue else None
+    ray = start_ray(address, jobs) if queue else None
     show = None
     try:
         try:

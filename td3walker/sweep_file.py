@@ -77,19 +77,24 @@ def flatten(table: dict[str, Any], source: str, prefix: str = "") -> dict[str, A
     return flat
 
 
-def _integer(value: Any, key: str, source: str, minimum: int) -> int:
+def integer(value: Any, key: str, source: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ConfigError(f"{source}: '{key}' must be an integer >= {minimum}, got {value!r}")
     return value
 
 
-def _config(preset: Any, overrides: dict[str, Any], source: str) -> TD3Config:
+def build_config(preset: Any, overrides: dict[str, Any], source: str) -> TD3Config:
     if not isinstance(preset, str):
         raise ConfigError(f"{source}: 'preset' must be a preset name, got {preset!r}")
     try:
         config = TD3Config.preset(preset)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+    return with_overrides(config, overrides, source)
+
+
+def with_overrides(config: TD3Config, overrides: dict[str, Any], source: str) -> TD3Config:
+    """``config`` with each "section.key" of ``overrides``; an error names ``source``."""
     nested: dict[str, dict[str, Any]] = {}
     for key, value in overrides.items():
         section, _, name = key.partition(".")
@@ -97,31 +102,39 @@ def _config(preset: Any, overrides: dict[str, Any], source: str) -> TD3Config:
             raise ConfigError(f"{source}: '{key}' is not a setting (expected SECTION.KEY, e.g. algorithm.tau; a "
                               f"variant whose name has a '.' is written quoted: [variants.\"tau-0.01\"])")
         nested.setdefault(section, {})[name] = value
-    return TD3Config.from_dict(nested, base=config, source=source)
-
-
-def parse_sweep(text: str, name: str, source: str) -> Sweep:
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML ({exc})") from None
-    unknown = [key for key in data if key not in KEYS]
+        return TD3Config.from_dict(nested, base=config, source=source)
+    except ConfigError as exc:  # a value out of its range is said without the file: name it
+        message = str(exc)
+        raise ConfigError(message if message.startswith(source) else f"{source}: {message}") from None
+
+
+def parse_common(data: dict[str, Any], keys: tuple[str, ...], source: str) -> tuple[int, tuple[int, ...], dict]:
+    """What a sweep file and a tune file share, checked: its keys, steps, seeds and [set]."""
+    unknown = [key for key in data if key not in keys]
     if unknown:
-        raise ConfigError(f"{source}: unknown key '{unknown[0]}' (known: {', '.join(KEYS)})")
-    for key in ("preset", "steps", "seeds", "variants"):
+        raise ConfigError(f"{source}: unknown key '{unknown[0]}' (known: {', '.join(keys)})")
+    for key in ("preset", "steps", "seeds"):
         if key not in data:
             raise ConfigError(f"{source}: '{key}' is missing")
-    steps = _integer(data["steps"], "steps", source, 1)
+    steps = integer(data["steps"], "steps", source, 1)
     seeds = data["seeds"]
     if not isinstance(seeds, list) or not seeds:
         raise ConfigError(f"{source}: 'seeds' must be a list of seeds, e.g. [0, 1, 2], got {seeds!r}")
-    seeds = tuple(_integer(seed, "seeds", source, 0) for seed in seeds)
+    seeds = tuple(integer(seed, "seeds", source, 0) for seed in seeds)
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"{source}: 'seeds' lists a seed twice: {list(seeds)}")
     shared = data.get("set", {})
     if not isinstance(shared, dict):
         raise ConfigError(f"{source}: 'set' must be a table of settings, e.g. [set] algorithm.tau = 0.01")
-    shared = flatten(shared, f"{source} [set]")
+    return steps, seeds, flatten(shared, f"{source} [set]")
+
+
+def parse_sweep(text: str, name: str, source: str) -> Sweep:
+    data = read_toml(text, source)
+    steps, seeds, shared = parse_common(data, KEYS, source)
+    if "variants" not in data:
+        raise ConfigError(f"{source}: 'variants' is missing")
     variants_table = data["variants"]
     if not isinstance(variants_table, dict) or not variants_table:
         raise ConfigError(f"{source}: 'variants' must hold at least one [variants.NAME] table")
@@ -141,15 +154,28 @@ def parse_sweep(text: str, name: str, source: str) -> Sweep:
             if key in overrides:
                 raise ConfigError(f"{where if key in own else source}: '{key}' is the sweep's to set: "
                                   f"use 'seeds' and 'steps'")
-        variants[variant] = _config(preset, overrides, where)
+        variants[variant] = build_config(preset, overrides, where)
+    threshold = parse_threshold(data, variants.values(), source)
+    return Sweep(name, steps, seeds, threshold, variants, text)
+
+
+def read_toml(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML ({exc})") from None
+
+
+def parse_threshold(data: dict[str, Any], configs, source: str) -> float | None:
+    """The file's threshold; None (each run's task says: 300 walkers, 200 lander) only where every task has one."""
     threshold = data.get("threshold")
     if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, float))):
         raise ConfigError(f"{source}: 'threshold' must be a number, got {threshold!r}")
-    unsolvable = sorted({c.env.id for c in variants.values() if solved_score(c.env.id) is None})
-    if threshold is None and unsolvable:  # else each run's task says (300 on the walkers, 200 on the lander)
+    unsolvable = sorted({c.env.id for c in configs if solved_score(c.env.id) is None})
+    if threshold is None and unsolvable:
         raise ConfigError(f"{source}: 'threshold' is missing, and {', '.join(unsolvable)} has no score that "
                           f"counts as solved: give one, e.g. threshold = -200")
-    return Sweep(name, steps, seeds, None if threshold is None else float(threshold), variants, text)
+    return None if threshold is None else float(threshold)
 
 
 def load_sweep(path: str | Path) -> Sweep:

@@ -95,6 +95,15 @@ def test_a_bad_sweep_file_is_refused_naming_the_key(change, named):
     assert named in str(error.value)
 
 
+@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks" / "sweeps").glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_sweep_and_tune_file_is_valid(path):
+    from td3walker.tune_file import load_tune
+    from td3walker.sweep_file import load_sweep
+
+    loaded = load_tune(path) if "[search]" in path.read_text() else load_sweep(path)
+    assert loaded.name == path.stem
+
+
 def test_the_cli_refuses_a_bad_sweep_file_in_one_line(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text(TINY.replace("seeds = [0, 1]", "seeds = [0, -1]"))
