@@ -52,25 +52,34 @@ def card_facts(name: str) -> dict[str, str]:
     cells = dict(zip([c.strip() for c in header.strip("|").split("|")], [c.strip() for c in row.strip("|").split("|")]))
     preset, seed = re.search(r"- preset `([\w-]+)`, seed (\d+)", text).groups()
     command = re.search(r"- command: `(.*)`\n", text).group(1)
+    one = re.search(r"- one command: `(.*)`", text)  # the recipe as one command, where it was rerun so
     steps, hours = re.search(r"- whole run: (\d+) env steps, \d+ episodes \(the last one ended at\s+([\d.]+) h wall\)",
                              text).groups()
     failures = next(key for key in cells if key in ("fall rate", "crash rate"))
     return {"score": cells["mean +- std"], "failures": f"{cells[failures]}{' crashes' if 'crash' in failures else ''}",
-            "preset": preset, "seed": seed, "steps": int(steps), "hours": float(hours), "command": command}
+            "preset": preset, "seed": seed, "steps": int(steps), "hours": float(hours), "command": command,
+            "one command": one.group(1) if one else command if not re.search(r"[,;] then ", command) else None}
 
 
 def results_table(links: bool = True) -> str:
-    """The README's table (``links``: to the cards, from the repository's root) or the site's, with each
-    policy's whole command."""
-    header = ["env", "policy", "100 fresh episodes", "falls", "trained", "paper", "peers"] + ([] if links else ["command"])
+    """The README's table (``links``: to the cards, from the repository's root; the command where one
+    command gives the policy, else a link to the card's steps) or the site's, with each policy's whole
+    command."""
+    header = ["env", "policy", "100 fresh episodes", "falls", "trained", "paper", "peers", "command"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, env_id, recipe, paper, peers in SHIPPED:
         c = card_facts(name)
         steps = f"{c['steps'] / 1e6:.2f}M" if c["steps"] >= 1_000_000 else f"{c['steps'] // 1000}k"
         shipped = f"[shipped](td3walker/policies/{name}.md)" if links else f"shipped ({name}.md)"
+        if not links:
+            command = f"`{c['command']}`"
+        elif c["one command"]:
+            command = f"`{c['one command']}`"
+        else:
+            command = f"[its steps](td3walker/policies/{name}.md#training)"
         lines.append(f"| {env_id} | {shipped} ({recipe or '`' + c['preset'] + '`'}, seed {c['seed']}) | "
-                     f"{c['score']} | {c['failures']} | {steps} env steps, {c['hours']:.2f} h | {paper} | {peers} |"
-                     + ("" if links else f" `{c['command']}` |"))
+                     f"{c['score']} | {c['failures']} | {steps} env steps, {c['hours']:.2f} h | {paper} | {peers} | "
+                     f"{command} |")
     return "\n".join(lines) + "\n"
 
 

@@ -93,9 +93,23 @@ def _watch_for_stop(stop_file: Path, finished: threading.Event) -> None:
             return
 
 
+def train_or_continue(config: TD3Config, path: Path):
+    """Train ``config`` in ``path``, or go on with the run there (resume, or restart one never
+    checkpointed): (its state as check_kept says, the RunResult, None when it was trained already)."""
+    from td3walker import api
+
+    state = check_kept(SweepRun("", 0, config), path)
+    if state == "new" and path.exists():  # created and killed before its config: only its lock
+        (path / LOCK_NAME).unlink(missing_ok=True)
+        path.rmdir()
+    if state == "done":
+        return state, None
+    return state, (api.train(config, path) if state == "new" else api.restart(path) if state == "restart"
+                   else api.resume(path, config.training.total_steps))  # check_kept: the kept budget is not above it
+
+
 def train_run(run_dir: str, config_toml: str, stop_file: str) -> dict:
     """Train, resume or keep one sweep run; its summary. Runs in a Ray worker."""
-    from td3walker import api
     from td3walker.logs import read_run
 
     path = Path(run_dir)
@@ -106,16 +120,11 @@ def train_run(run_dir: str, config_toml: str, stop_file: str) -> dict:
     previous = signal.signal(signal.SIGTERM, _not_training_yet)
     threading.Thread(target=_watch_for_stop, args=(Path(stop_file), finished), daemon=True).start()
     try:
-        state = check_kept(SweepRun("", 0, config), path)
-        if state == "new" and path.exists():  # created and killed before its config: only its lock
-            (path / LOCK_NAME).unlink(missing_ok=True)
-            path.rmdir()
-        if state == "done":
+        state, result = train_or_continue(config, path)
+        if result is None:
             evals = read_run(path)[1]
             return {"state": "kept", "env_steps": trained_steps(path), "interrupted": False,
                     "best_eval": max((row["mean"] for row in evals), default=None)}
-        result = (api.train(config, path) if state == "new" else api.restart(path) if state == "restart"
-                  else api.resume(path, config.training.total_steps))  # check_kept: the kept budget is not above it
         return {"state": "resumed" if state == "resume" else "trained", "env_steps": result.env_steps,
                 "best_eval": result.best_eval, "interrupted": result.interrupted,
                 "wall_seconds": result.wall_seconds}

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import os
-import shutil
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +25,7 @@ from ray.tune.search.optuna import OptunaSearch
 
 from td3walker.errors import ARG, TD3WalkerError
 from td3walker.logs import read_csv
-from td3walker.sweep import start_ray
+from td3walker.sweep import start_ray, train_or_continue
 from td3walker.tune_file import SearchRange, TuneFile, parse_tune
 
 METRIC = "score"  # the mean of a trial's evaluations so far
@@ -60,29 +59,29 @@ class TuneOutcome:
 # -- one trial, in a Ray Tune worker -----------------------------------------------------------
 
 def run_trial(params: dict[str, Any], *, tune_text: str, name: str, source: str, out: str) -> None:
-    """Train the trial's settings in OUT/trials/TRIAL, reporting each evaluation to Tune as it is logged."""
-    from td3walker import api
-
+    """Train the trial's settings in OUT/trials/TRIAL, reporting each evaluation to Tune as it is logged.
+    A trial started again (a restored tune) resumes its run from the last checkpoint and reports again
+    from its first evaluation: ASHA has its earlier reports already, and they come out the same."""
     config = parse_tune(tune_text, name, source).trial_config(params)
     run_dir = Path(out) / TRIALS_DIR / tune.get_context().get_trial_id()
-    if run_dir.exists():  # a trial started again (a restored tune): its reports start again too
-        shutil.rmtree(run_dir)
     failed: list[BaseException] = []
 
     def train() -> None:
         try:
-            api.train(config, run_dir)
+            train_or_continue(config, run_dir)
         except BaseException as exc:
             failed.append(exc)
 
     worker = threading.Thread(target=train, name="td3walker-trial", daemon=True)
     worker.start()
-    scores: list[float] = []
+    means: dict[int, float] = {}  # by env steps: a resume's cut-back rows, logged again, count once
     while True:
         ended = not worker.is_alive()  # before the last reading, so that it has every evaluation
-        for row in _evaluations(run_dir)[len(scores):]:
-            scores.append(row["mean"])
-            tune.report({TIME: int(row["env_steps"]), METRIC: sum(scores) / len(scores), "eval": row["mean"]})
+        for row in _evaluations(run_dir):
+            steps = int(row["env_steps"])
+            if steps > max(means, default=-1):
+                means[steps] = row["mean"]
+                tune.report({TIME: steps, METRIC: sum(means.values()) / len(means), "eval": row["mean"]})
         if ended:
             break
         worker.join(1.0)

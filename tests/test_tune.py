@@ -147,11 +147,12 @@ def test_a_tune_stopped_and_run_again_finishes_its_trials_and_confirms_the_best(
     full = [t for t in trials if int(t["env_steps"]) == 3000]
     best = max(full, key=lambda t: float(t["score"]))
     assert f"{best['trial']} (best)" in again.stdout
-    for trial in trials:  # the score is the mean of the trial's own evaluations
+    for trial in trials:  # the score: the mean of the trial's own evaluations up to where it ended
         with (out / "trials" / trial["trial"] / "evaluations.csv").open() as f:
-            means = [float(row["mean"]) for row in csv.DictReader(f)]
+            rows = [(int(row["env_steps"]), float(row["mean"])) for row in csv.DictReader(f)]
+        means = [mean for steps, mean in rows if steps <= int(trial["env_steps"])]  # a stopped one may log on a bit
+        assert [steps for steps, _ in rows[:len(means)]] == [500 * (i + 1) for i in range(len(means))]
         assert float(trial["score"]) == pytest.approx(sum(means) / len(means))
-        assert int(trial["env_steps"]) == len(means) * 500
     confirm = tomllib.loads((out / "confirm.toml").read_text())
     assert confirm["variants"][TUNED] == {"algorithm.actor_lr": float(best["algorithm.actor_lr"]),
                                           "algorithm.batch_size": int(best["algorithm.batch_size"])}
