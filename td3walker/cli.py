@@ -342,13 +342,15 @@ def cmd_compare(args) -> int:
     print(f"{first.env_id}, {first.episodes} episodes (seeds {args.seed}..{args.seed + first.episodes - 1}), "
           f"each policy on the same ones")
     width = max(len(row.name) for row in compared)
-    print(f"{'policy':<{width}}  {'mean +- std':>15}  {'min':>7}  {'falls':>5}  {'goals':>5}  minus the first (paired)")
+    names = first.outcome_names  # falls and goals, a lander's crashes and landings, or none
+    head = "" if names is None else "".join(f"{name:>9}  " for name in names)
+    print(f"{'policy':<{width}}  {'mean +- std':>15}  {'min':>7}  {head}minus the first (paired)")
     for row in compared:
         r = row.result
         paired = "-" if row.difference is None else \
             f"{row.difference:+.1f}" + ("" if row.stderr is None else f" +- {row.stderr:.1f}")
-        print(f"{row.name:<{width}}  {f'{r.mean:.1f} +- {r.std:.1f}':>15}  {r.min:>7.1f}  {r.fall_rate:>5.0%}  "
-              f"{r.goal_rate:>5.0%}  {paired}")
+        rates = "" if names is None else f"{r.fall_rate:>9.0%}  {r.goal_rate:>9.0%}  "
+        print(f"{row.name:<{width}}  {f'{r.mean:.1f} +- {r.std:.1f}':>15}  {r.min:>7.1f}  {rates}{paired}")
     return 0
 
 

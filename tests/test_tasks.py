@@ -58,16 +58,23 @@ def test_the_training_wrappers_on_the_lander_penalise_a_crash_and_bootstrap_a_la
     assert steps == 1000 and truncated and not terminated
 
 
-def test_evaluate_names_a_landers_crashes_and_landings_and_nothing_on_a_task_without_them(tmp_path, capsys):
+def test_evaluate_and_compare_name_a_landers_crashes_and_landings_and_nothing_on_a_task_without_them(tmp_path,
+                                                                                                     capsys):
     lander = random_policy(np.random.default_rng(0), obs=8, act=2).save(tmp_path / "l.safetensors", env_id=LUNAR)
     assert main(["evaluate", str(lander), "--episodes", "2"]) == 0
     out = capsys.readouterr().out
     assert "crashes" in out and "landings" in out and "falls" not in out
+    assert main(["compare", str(lander), str(lander), "--episodes", "2"]) == 0
+    header = capsys.readouterr().out.splitlines()[1].split()
+    assert header[header.index("min") + 1:][:2] == ["crashes", "landings"] and "falls" not in header
     pendulum = random_policy(np.random.default_rng(0), obs=3, act=1).save(tmp_path / "p.safetensors",
                                                                           env_id="Pendulum-v1")
     assert main(["evaluate", str(pendulum), "--episodes", "1"]) == 0
     out = capsys.readouterr().out
     assert "falls" not in out and "goals" not in out and "mean length 200" in out
+    assert main(["compare", str(pendulum), str(pendulum), "--episodes", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "falls" not in lines[1] and "goals" not in lines[1] and lines[2].split()[-1] == "-"
 
 
 def test_a_failure_switch_on_a_task_without_failure_says_what_to_do(tmp_path, capsys):
