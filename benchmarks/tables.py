@@ -1,4 +1,4 @@
-"""Rebuild every results table in README.md and docs/benchmarks.md from the committed data: the
+"""Rebuild every results table in README.md, docs/benchmarks.md and docs/index.md from the committed data: the
 run CSVs in benchmarks/learning-runs and the shipped policies' cards in td3walker/policies.
 
     python benchmarks/tables.py            # rewrite the tables in place (and --plots: their curves)
@@ -40,7 +40,7 @@ SHIPPED = [
      "RL Zoo TD3 306.0 at 1M, TQC 329.8 at 500k"),
     ("bipedalwalkerhardcore-v3", "BipedalWalkerHardcore-v3", "`hardcore-plus` at batch 128", "~280 after > 10 h",
      "RL Zoo TD3 -98.1 at 10M, TQC 235.2 at 2M"),
-    ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "", "(future work)",
+    ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "`lunar`, its 150k-200k average", "(future work)",
      "RL Zoo (v2) TD3 207.5 at 300k, SAC 260.4 and TQC 278.0 at 500k"),
 ]
 
@@ -83,6 +83,18 @@ def results_table(links: bool = True) -> str:
     return "\n".join(lines) + "\n"
 
 
+def summary_table() -> str:
+    """The site's home page's table: each shipped policy's score, failures, training and the paper's."""
+    lines = ["| env | shipped policy | 100 fresh episodes | failures | trained | the paper |", "|---|---|---|---|---|---|"]
+    for name, env_id, recipe, paper, _ in SHIPPED:
+        c = card_facts(name)
+        steps = f"{c['steps'] / 1e6:.2f}M" if c["steps"] >= 1_000_000 else f"{c['steps'] // 1000}k"
+        failures = c["failures"] if "crashes" in c["failures"] else f"{c['failures']} falls"
+        lines.append(f"| {env_id} | {recipe or '`' + c['preset'] + '`'}, seed {c['seed']} | {c['score']} | {failures} | "
+                     f"{steps} env steps, {c['hours']:.2f} h | {paper} |")
+    return "\n".join(lines) + "\n"
+
+
 def sweep_reports() -> dict[str, tuple]:
     """Each sweep table's (variant rows, run rows), read once for its table and its plot."""
     return {name: sweep_report(RUNS, threshold, variants) for name, (variants, threshold, _) in SWEEP_TABLES.items()}
@@ -98,7 +110,7 @@ def sweep_table(name: str, report: tuple) -> str:
 
 def tables(reports: dict[str, tuple] | None = None) -> dict[str, str]:
     reports = reports or sweep_reports()
-    return {"results": results_table(), "results-site": results_table(links=False),
+    return {"results": results_table(), "results-site": results_table(links=False), "results-short": summary_table(),
             **{name: sweep_table(name, report) for name, report in reports.items()}}
 
 
@@ -127,7 +139,7 @@ def main() -> int:
     parser.add_argument("--check", action="store_true", help="only say which tables differ from their data")
     parser.add_argument("--plots", action="store_true", help="also redraw each sweep table's curves (docs/*.png)")
     args = parser.parse_args()
-    files = [ROOT / "README.md", ROOT / "docs" / "benchmarks.md"]
+    files = [ROOT / "README.md", ROOT / "docs" / "benchmarks.md", ROOT / "docs" / "index.md"]
     reports = sweep_reports()
     built = tables(reports)
     if args.check:

@@ -1,4 +1,4 @@
-"""The results tables in README.md and docs/benchmarks.md are what the committed data gives."""
+"""The results tables in README.md, docs/benchmarks.md and docs/index.md are what the committed data gives."""
 
 from __future__ import annotations
 
