@@ -1,5 +1,5 @@
 """`td3walker tune`: the tune file, the search space, the confirming sweep, and a tiny tune on local
-Ray Tune stopped by Ctrl-C and run again."""
+Ray Tune stopped by Ctrl-C and run again (its confirmation on one seed: a sweep's seeds are test_sweep's)."""
 
 from __future__ import annotations
 
@@ -115,6 +115,23 @@ def test_the_cli_refuses_a_bad_tune_file_in_one_line(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_without_ray_td3walker_imports_and_tune_and_sweep_say_what_to_install(tmp_path):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    (tmp_path / "sweep.toml").write_text('preset = "td3"\nsteps = 1000\nseeds = [0]\nthreshold = -400\n'
+                                         '[set]\nenv.id = "Pendulum-v1"\n[variants.a]\n')
+    code = (f"import sys; sys.modules['ray'] = None\n"  # as if Ray were not installed
+            f"import td3walker, td3walker.tune_file, td3walker.sweep_file\n"
+            f"from td3walker.cli import main\n"
+            f"print(main(['tune', 'tiny.toml', '--out', 'a']), main(['sweep', 'sweep.toml', '--out', 'b']))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["2", "2"], out.stdout + out.stderr
+    assert out.stderr.splitlines() == [
+        "td3walker: error: td3walker tune runs on Ray Tune and Optuna (ray is not installed): pip install "
+        "'td3walker[sweep]'",
+        "td3walker: error: td3walker sweep runs on Ray, which is not installed: pip install 'td3walker[sweep]'"]
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
 def tune_command(path: Path, out: Path) -> list[str]:
     return [sys.executable, "-m", "td3walker.cli", "tune", str(path), "--out", str(out), "--jobs", "2", "--quiet"]
 
@@ -123,7 +140,7 @@ def tune_command(path: Path, out: Path) -> list[str]:
 def test_a_tune_stopped_and_run_again_finishes_its_trials_and_confirms_the_best(tmp_path):
     pytest.importorskip("ray.tune")
     pytest.importorskip("optuna")
-    (tmp_path / "tiny.toml").write_text(TINY)
+    (tmp_path / "tiny.toml").write_text(TINY.replace("seeds = [0, 1]", "seeds = [0]"))  # a shorter confirmation
     out = tmp_path / "out"
     driver = subprocess.Popen(tune_command(tmp_path / "tiny.toml", out), stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
@@ -157,7 +174,7 @@ def test_a_tune_stopped_and_run_again_finishes_its_trials_and_confirms_the_best(
     assert confirm["variants"][TUNED] == {"algorithm.actor_lr": float(best["algorithm.actor_lr"]),
                                           "algorithm.batch_size": int(best["algorithm.batch_size"])}
     runs = sorted(p.name for p in (out / "confirm").iterdir() if p.is_dir())
-    assert runs == ["td3-seed0", "td3-seed1", "tuned-seed0", "tuned-seed1"]
+    assert runs == ["td3-seed0", "tuned-seed0"]
     # the confirming run on the trials' seed is the best trial again, evaluation for evaluation
     def evaluations(run: Path) -> list[tuple[str, str]]:
         with (run / "evaluations.csv").open() as f:
