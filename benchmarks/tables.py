@@ -1,4 +1,4 @@
-"""Rebuild every results table in README.md, docs/benchmarks.md and docs/index.md from the committed data: the
+"""Rebuild every results table in README.md and docs/ (benchmarks, index, guide) from the committed data: the
 run CSVs in benchmarks/learning-runs and the shipped policies' cards in td3walker/policies.
 
     python benchmarks/tables.py            # rewrite the tables in place (and --plots: their curves)
@@ -43,6 +43,38 @@ SHIPPED = [
     ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "`lunar`, its 150k-200k average", "(future work)",
      "RL Zoo (v2) TD3 207.5 at 300k, SAC 260.4 and TQC 278.0 at 500k"),
 ]
+
+
+# the presets' table (README and the guide): what each adds to the paper and what it reached here, with
+# the measurement behind it in docs/benchmarks.md or the lab notes; the env is read from the preset
+PRESETS = [
+    ("walker", "the three improvements, width 120", "first evaluation >= 300 after a median of 70k env steps (5 seeds)"),
+    ("walker-fast", "target rate 0.05, noise decayed over 60k steps, the actor's moving average as its policy",
+     "every one of 10 seeds >= 300 by 120k env steps, median 50k"),
+    ("walker-plus", "discount 0.97, weight average of the policies from 230k",
+     "the shipped v3 policy's recipe: 336.4 (seed 3, on the code of 2026-12-15); seed 3 again today: 311.8, 6% falls"),
+    ("walker-baseline", "none: plain TD3", "no seed of 3 reached 300 in 300k steps"),
+    ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
+    ("hardcore-plus", "width 256, layer-normed critics, weight average from 1.5M",
+     "seed 2, 2 hours alone: its policies from 1M averaged scored 295.0 on 500 fresh episodes"),
+    ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
+     "every one of 5 seeds >= 200 by 120k env steps, median 100k; seed 4's 150k-200k average is the shipped one"),
+    ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
+     "Pendulum-v1 above -400 in 8k env steps (a test)"),
+]
+
+
+def presets_table() -> str:
+    from td3walker.config import DEFAULT_PRESET, GENERIC_PRESET, TD3Config, preset_names
+
+    missing = sorted(set(preset_names()) - {name for name, _, _ in PRESETS})
+    if missing:
+        raise SystemExit(f"benchmarks/tables.py: PRESETS lacks {', '.join(missing)}")
+    lines = ["| preset | env | on top of the paper | what it reached here |", "|---|---|---|---|"]
+    for name, adds, reached in PRESETS:
+        env = "any Box task (`--env ID`)" if name == GENERIC_PRESET else TD3Config.preset(name).env.id
+        lines.append(f"| `{name}`{' (default)' if name == DEFAULT_PRESET else ''} | {env} | {adds} | {reached} |")
+    return "\n".join(lines) + "\n"
 
 
 def card_facts(name: str) -> dict[str, str]:
@@ -111,6 +143,7 @@ def sweep_table(name: str, report: tuple) -> str:
 def tables(reports: dict[str, tuple] | None = None) -> dict[str, str]:
     reports = reports or sweep_reports()
     return {"results": results_table(), "results-site": results_table(links=False), "results-short": summary_table(),
+            "presets": presets_table(),
             **{name: sweep_table(name, report) for name, report in reports.items()}}
 
 
@@ -139,7 +172,7 @@ def main() -> int:
     parser.add_argument("--check", action="store_true", help="only say which tables differ from their data")
     parser.add_argument("--plots", action="store_true", help="also redraw each sweep table's curves (docs/*.png)")
     args = parser.parse_args()
-    files = [ROOT / "README.md", ROOT / "docs" / "benchmarks.md", ROOT / "docs" / "index.md"]
+    files = [ROOT / "README.md", ROOT / "docs" / "benchmarks.md", ROOT / "docs" / "index.md", ROOT / "docs" / "guide.md"]
     reports = sweep_reports()
     built = tables(reports)
     if args.check:
