@@ -52,7 +52,7 @@ PRESETS = [
     ("walker-fast", "target rate 0.05, noise decayed over 60k steps, the actor's moving average as its policy",
      "every one of 10 seeds >= 300 by 120k env steps, median 50k"),
     ("walker-plus", "discount 0.97, weight average of the policies from 230k",
-     "the shipped v3 policy's recipe: 336.4 (seed 3, on the code of 2026-12-15); seed 3 again today: 311.8, 6% falls"),
+     "the shipped v3 policy's recipe (seed 3, code of 2026-12-15: 336.4); seed 3 today: 311.8, 6% falls"),
     ("walker-baseline", "none: plain TD3", "no seed of 3 reached 300 in 300k steps"),
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
     ("hardcore-plus", "width 256, layer-normed critics, weight average from 1.5M",
