@@ -156,12 +156,19 @@ def _add_sweep(sub) -> None:
                            description="Train every (variant, seed) of a sweep file as a Ray task, each into "
                            "OUT/VARIANT-seedS. Runs already trained are kept and stopped ones resumed, so the same "
                            "command finishes an interrupted sweep. Then: td3walker sweep report OUT.")
-    sweep.add_argument("file", metavar="FILE.toml", help="the sweep file (see benchmarks/sweeps/)")
-    sweep.add_argument("--out", metavar="DIR", help="where the runs go (default: runs/sweeps/NAME, NAME the file's stem)")
-    sweep.add_argument("--address", metavar="ADDR", help="a Ray cluster's head, started with `ray start --head` "
-                       "(default: Ray on this machine alone)")
-    sweep.add_argument("--jobs", type=_positive_int, metavar="N", help="runs at once (default: one per CPU)")
-    sweep.add_argument("--quiet", action="store_true", help="no progress bar, only a line per run")
+    _add_ray_options(sweep, "the sweep file (see benchmarks/sweeps/)",
+                     "where the runs go (default: runs/sweeps/NAME, NAME the file's stem)", "runs",
+                     "no progress bar, only a line per run")
+
+
+def _add_ray_options(parser, file_help: str, out_help: str, jobs: str, quiet_help: str) -> None:
+    """What sweep and tune both take: the file, --out, --address, --jobs and --quiet."""
+    parser.add_argument("file", metavar="FILE.toml", help=file_help)
+    parser.add_argument("--out", metavar="DIR", help=out_help)
+    parser.add_argument("--address", metavar="ADDR", help="a Ray cluster's head, started with `ray start --head` "
+                        "(default: Ray on this machine alone)")
+    parser.add_argument("--jobs", type=_positive_int, metavar="N", help=f"{jobs} at once (default: one per CPU)")
+    parser.add_argument("--quiet", action="store_true", help=quiet_help)
 
 
 def _add_sweep_report(sub) -> None:
@@ -184,12 +191,9 @@ def _add_tune(sub) -> None:
                           "Tune, each trial a run on the file's first seed, the poor ones stopped early (ASHA); then "
                           "train the best settings and the preset as it is on every seed (a sweep, OUT/confirm) and "
                           "report both. Stopped, the same command goes on.")
-    tune.add_argument("file", metavar="FILE.toml", help="the tune file (see benchmarks/sweeps/tune-*.toml)")
-    tune.add_argument("--out", metavar="DIR", help="where the trials go (default: runs/tune/NAME, NAME the file's stem)")
-    tune.add_argument("--address", metavar="ADDR", help="a Ray cluster's head, started with `ray start --head` "
-                      "(default: Ray on this machine alone)")
-    tune.add_argument("--jobs", type=_positive_int, metavar="N", help="trials at once (default: one per CPU)")
-    tune.add_argument("--quiet", action="store_true", help="no progress bar while the best settings are confirmed")
+    _add_ray_options(tune, "the tune file (see benchmarks/sweeps/tune-*.toml)",
+                     "where the trials go (default: runs/tune/NAME, NAME the file's stem)", "trials",
+                     "no progress bar while the best settings are confirmed")
 
 
 def _add_presets(sub) -> None:

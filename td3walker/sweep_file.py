@@ -178,12 +178,16 @@ def parse_threshold(data: dict[str, Any], configs, source: str) -> float | None:
     return None if threshold is None else float(threshold)
 
 
-def load_sweep(path: str | Path) -> Sweep:
+def read_file(path: str | Path, what: str) -> tuple[str, str, str]:
+    """A sweep or tune file's text, its name (the stem) and where it is; one line if it cannot be read."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"sweep file not found: {path}")
+        raise ConfigError(f"{what} file not found: {path}")
     try:
-        text = path.read_text()
+        return path.read_text(), path.stem, str(path)
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read it ({exc})") from None
-    return parse_sweep(text, path.stem, str(path))
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    return parse_sweep(*read_file(path, "sweep"))

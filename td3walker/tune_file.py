@@ -30,7 +30,7 @@ import tomli_w
 from td3walker.config import TD3Config
 from td3walker.errors import ConfigError
 from td3walker.sweep_file import (SWEEP_DEFAULTS, build_config, integer, parse_common, parse_sweep, parse_threshold,
-                                  read_toml, Sweep, with_overrides)
+                                  read_file, read_toml, Sweep, with_overrides)
 
 KEYS = ("preset", "steps", "seeds", "threshold", "set", "search", "trials", "grace_steps")
 RANGE_KEYS = ("low", "high", "log", "choices")
@@ -170,11 +170,4 @@ def parse_tune(text: str, name: str, source: str) -> TuneFile:
 
 
 def load_tune(path: str | Path) -> TuneFile:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"tune file not found: {path}")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read it ({exc})") from None
-    return parse_tune(text, path.stem, str(path))
+    return parse_tune(*read_file(path, "tune"))
