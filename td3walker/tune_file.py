@@ -29,8 +29,8 @@ import tomli_w
 
 from td3walker.config import TD3Config
 from td3walker.errors import ConfigError
-from td3walker.sweep_file import (SWEEP_DEFAULTS, build_config, integer, parse_common, parse_sweep, parse_threshold,
-                                  read_file, read_toml, Sweep, with_overrides)
+from td3walker.sweep_file import (SWEEP_DEFAULTS, Sweep, build_config, integer, parse_common, parse_sweep,
+                                  parse_threshold, read_file, read_toml, with_overrides)
 
 KEYS = ("preset", "steps", "seeds", "threshold", "set", "search", "trials", "grace_steps")
 RANGE_KEYS = ("low", "high", "log", "choices")
@@ -126,13 +126,9 @@ def _search_range(key: str, spec: dict, base: TD3Config, where: str) -> SearchRa
         raise ConfigError(f"{where}: 'low' {low!r} must be below 'high' {high!r}")
     if log and low <= 0:
         raise ConfigError(f"{where}: a log range needs 'low' above 0, got {low!r}")
-    with_overrides(base, {key: low}, where)  # the key exists
-    current = base.flat()[key]
-    if isinstance(current, (bool, str)):
-        raise ConfigError(f"{where}: '{key}' is not a number: give its values as {{ choices = [...] }}")
     for value in (low, high):
-        with_overrides(base, {key: value}, where)  # both ends valid values of the key: integers for an integer
-    return SearchRange(key, low, high, log, isinstance(current, int))
+        with_overrides(base, {key: value}, where)  # a key that exists, both ends valid values: integers for an integer
+    return SearchRange(key, low, high, log, isinstance(base.flat()[key], int))
 
 
 def parse_tune(text: str, name: str, source: str) -> TuneFile:
