@@ -191,26 +191,30 @@ def _trial(result, steps: int) -> Trial:
                  metrics.get("eval"), trained < steps and error is None, error)
 
 
+def _best_first(trials: list[Trial]) -> list[Trial]:
+    return sorted(trials, key=lambda t: -(t.score if t.score is not None else float("-inf")))
+
+
 def _write_trials(outcome: TuneOutcome, path: Path, spec: TuneFile) -> None:
     keys = [r.key for r in spec.search]
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["trial", *keys, "env_steps", METRIC, "last_eval", "stopped_early", "error"])
-        for t in sorted(outcome.trials, key=lambda t: -(t.score if t.score is not None else float("-inf"))):
+        for t in _best_first(outcome.trials):
             writer.writerow([t.trial_id, *(t.params.get(k) for k in keys), t.env_steps, t.score, t.last,
                              t.stopped_early, t.error or ""])
 
 
-def render_trials(outcome: TuneOutcome, spec: TuneFile, markdown: bool = False) -> str:
+def render_trials(outcome: TuneOutcome, spec: TuneFile) -> str:
     """The trials, best first: their settings, env steps trained, score, last evaluation."""
     from td3walker.reports import table
 
     keys = [r.key for r in spec.search]
     rows = []
-    for t in sorted(outcome.trials, key=lambda t: -(t.score if t.score is not None else float("-inf"))):
+    for t in _best_first(outcome.trials):
         state = t.error or ("stopped early" if t.stopped_early else "whole budget")
         rows.append([t.trial_id + (" (best)" if t is outcome.best else ""),
                      *(f"{t.params[k]:.4g}" if isinstance(t.params.get(k), float) else str(t.params.get(k)) for k in keys),
                      f"{t.env_steps:,}", "-" if t.score is None else f"{t.score:.1f}",
                      "-" if t.last is None else f"{t.last:.1f}", state])
-    return "\n".join(table(["trial", *keys, "env steps", f"{METRIC} (mean eval)", "last eval", "ended"], rows, markdown))
+    return "\n".join(table(["trial", *keys, "env steps", f"{METRIC} (mean eval)", "last eval", "ended"], rows))
