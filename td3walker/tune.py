@@ -217,4 +217,5 @@ def render_trials(outcome: TuneOutcome, spec: TuneFile) -> str:
                      *(f"{t.params[k]:.4g}" if isinstance(t.params.get(k), float) else str(t.params.get(k)) for k in keys),
                      f"{t.env_steps:,}", "-" if t.score is None else f"{t.score:.1f}",
                      "-" if t.last is None else f"{t.last:.1f}", state])
-    return "\n".join(table(["trial", *keys, "env steps", f"{METRIC} (mean eval)", "last eval", "ended"], rows, markdown=False))
+    header = ["trial", *keys, "env steps", f"{METRIC} (mean eval)", "last eval", "ended"]
+    return "\n".join(table(header, rows, markdown=False))

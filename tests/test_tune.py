@@ -78,6 +78,21 @@ def test_the_confirming_sweep_trains_the_preset_and_the_best_settings_on_every_s
         assert config.env.id == "Pendulum-v1" and config.algorithm.hidden_width == 32
 
 
+def test_the_trials_table_puts_the_best_first_and_says_how_each_ended():
+    pytest.importorskip("ray.tune")
+    from td3walker.tune import Trial, TuneOutcome, render_trials
+
+    trials = [Trial("slow", {"algorithm.actor_lr": 2e-3, "algorithm.batch_size": 64}, 1000, -300.0, -250.0, True),
+              Trial("good", {"algorithm.actor_lr": 1e-3, "algorithm.batch_size": 32}, 3000, -100.0, -90.0, False),
+              Trial("broke", {"algorithm.actor_lr": 5e-4, "algorithm.batch_size": 32}, 0, None, None, False, "diverged")]
+    outcome = TuneOutcome(Path("."), trials, best=trials[1])
+    lines = render_trials(outcome, tune_of()).splitlines()
+    assert lines[0].split()[:3] == ["trial", "algorithm.actor_lr", "algorithm.batch_size"]
+    assert [line.split()[0] for line in lines[1:]] == ["good", "slow", "broke"]
+    assert lines[1].split()[1] == "(best)" and lines[1].endswith("whole budget")
+    assert lines[2].endswith("stopped early") and lines[3].endswith("diverged")
+
+
 @pytest.mark.parametrize("change, named", [
     (("[search]", "[serch]"), "unknown key 'serch'"),
     (("algorithm.actor_lr = {", "algorithm.actor_rate = {"), "[search] algorithm.actor_rate: unknown key"),
