@@ -25,7 +25,7 @@ TABLE = re.compile(r"(<!-- table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end 
 # the run folders behind each sweep table: (variants, threshold, the sweep file that trains them)
 SWEEP_TABLES = {
     "ablation": (["walker", "walker-baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
-                 "benchmarks/sweeps/ablation.toml"),
+                 "benchmarks/sweeps/ablation-gymnasium.toml, 2026-12-13"),
     "v3-presets": (["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
                    "benchmarks/sweeps/v3-candidates-300k.toml and fast-screens-50k.toml"),
     "lunar": (["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,

@@ -505,6 +505,8 @@ def cmd_presets(args) -> int:
             tricks.append(f"fall reward {c.env.fall_reward:g}")
         if c.env.terminal_on_fall_only:
             tricks.append("terminal on fall only")
+        if c.env.timeout_terminal:
+            tricks.append("time-out terminal")
         if c.algorithm.gamma != AlgorithmConfig.gamma:  # the reference TD3's discount
             tricks.append(f"discount {c.algorithm.gamma:g}")
         if c.algorithm.tau != AlgorithmConfig.tau:

@@ -26,7 +26,8 @@ class Collector:
     def __init__(self, config: TD3Config):
         self.config = config
         self.env = make_env(config.env.id, fall_reward=config.env.fall_reward,
-                            terminal_on_fall_only=config.env.terminal_on_fall_only)
+                            terminal_on_fall_only=config.env.terminal_on_fall_only,
+                            timeout_terminal=config.env.timeout_terminal)
         self.obs_dim, self.act_dim, self.low, self.high = env_sizes(self.env)
         self.scale = (self.high - self.low) / 2
         self.rng = np.random.default_rng(config.training.seed)  # actions: random, then noise

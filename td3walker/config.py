@@ -49,6 +49,8 @@ class EnvConfig:
     fall_reward: float = GYMNASIUM_FALL_REWARD
     # Only a fall is terminal; reaching the goal or the time limit bootstraps.
     terminal_on_fall_only: bool = False
+    # A time-out is terminal too, as in the paper's default TD3 (gymnasium bootstraps it).
+    timeout_terminal: bool = False
 
 
 @dataclass(frozen=True)
@@ -199,6 +201,8 @@ DESCRIPTIONS = {
                        "instead of gymnasium's -100 (the paper: -1); evaluations keep the true reward",
     "env.terminal_on_fall_only": "only a failure is terminal: a time-out or a success (goal, landing) "
                                  "bootstraps the TD target (the paper's second improvement)",
+    "env.timeout_terminal": "a time-out is terminal too, as *done* was in the paper's default TD3 (gymnasium, "
+                            "and td3walker by default, bootstrap it); not with env.terminal_on_fall_only",
     "algorithm.gamma": "discount of the TD target, eq. (2)",
     "algorithm.tau": "rate of the soft target updates, eqs. (5)-(6)",
     "algorithm.actor_lr": "Adam learning rate of the actor, eq. (4)",
@@ -309,6 +313,8 @@ def validate(config: TD3Config, check=_check) -> None:
     what applies each rule; validation_rules() passes one that records them)."""
     env, alg, noise, tr = config.env, config.algorithm, config.noise, config.training
     check(bool(env.id), "env.id", "a gymnasium env id", env.id)
+    check(not (env.timeout_terminal and env.terminal_on_fall_only), "env.timeout_terminal",
+          "false with env.terminal_on_fall_only (only a failure is terminal, or a time-out is too)", env.timeout_terminal)
     check(0.0 <= alg.gamma <= 1.0, "algorithm.gamma", "in [0, 1]", alg.gamma)
     check(0.0 < alg.tau <= 1.0, "algorithm.tau", "in (0, 1]", alg.tau)
     check(alg.actor_lr > 0, "algorithm.actor_lr", "positive", alg.actor_lr)

@@ -13,6 +13,8 @@ before any training wrapper changed it). The training wrappers sit on top:
 - ``TrainingReward``: the -100 a failure earns becomes ``fall_reward`` (the paper: -1).
 - ``TerminalOnFallOnly``: only a failure is terminal; a success ends the episode as
   truncated, so the TD target bootstraps as it does at the time limit.
+- ``TimeOutTerminal``: the paper's default TD3 instead, where a time-out is terminal too (its
+  *done*; gymnasium itself, and so td3walker by default, bootstraps a time-out). Any task.
 
 On other tasks they do not apply, and asking for them is an error.
 
@@ -114,6 +116,17 @@ class TrainingReward(gym.Wrapper):
         return obs, self.fall_reward if info["fell"] else reward, terminated, truncated, info
 
 
+class TimeOutTerminal(gym.Wrapper):
+    """A time-out is terminal too, as *done* was in the paper's default TD3 (and in gym before
+    gymnasium split it into terminated and truncated): the TD target does not bootstrap there."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if truncated and not terminated:
+            terminated, truncated = True, False
+        return obs, reward, terminated, truncated, info
+
+
 class TerminalOnFallOnly(gym.Wrapper):
     """Only a failure is terminal; any other end of an episode becomes truncated."""
 
@@ -125,7 +138,7 @@ class TerminalOnFallOnly(gym.Wrapper):
 
 
 def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, terminal_on_fall_only: bool = False,
-             render_mode: str | None = None) -> gym.Env:
+             timeout_terminal: bool = False, render_mode: str | None = None) -> gym.Env:
     """Build a gymnasium env; with the defaults it is the unmodified task (true reward)."""
     if not isinstance(env_id, str) or env_id.count(":") > 1:
         raise EnvError(f"unknown or unusable env id {env_id!r}: expected a registered id, or module:EnvId")
@@ -148,8 +161,14 @@ def make_env(env_id: str, *, fall_reward: float = GYMNASIUM_FALL_REWARD, termina
     env = EpisodeOutcome(env)
     if fall_reward != GYMNASIUM_FALL_REWARD:
         env = TrainingReward(env, fall_reward)
+    if terminal_on_fall_only and timeout_terminal:
+        env.close()
+        raise EnvError("env.terminal_on_fall_only and env.timeout_terminal contradict each other: only a failure "
+                       "is terminal, or a time-out is too")
     if terminal_on_fall_only:
         env = TerminalOnFallOnly(env)
+    if timeout_terminal:
+        env = TimeOutTerminal(env)
     return env
 
 

@@ -58,6 +58,33 @@ def test_the_training_wrappers_on_the_lander_penalise_a_crash_and_bootstrap_a_la
     assert steps == 1000 and truncated and not terminated
 
 
+def test_the_papers_default_td3_makes_a_time_out_terminal_too_on_any_task():
+    """env.timeout_terminal: the time limit ends the episode as terminated (no bootstrap), on the
+    lander's hover and on Pendulum, a task without failures; a crash and a landing stay terminal."""
+    steps, _, terminated, truncated, info = play(hover, 1, timeout_terminal=True)
+    assert steps == 1000 and terminated and not truncated and not info["fell"]
+    for pilot, seen in ((free_fall, "fell"), (land, "reached_goal")):
+        _, _, terminated, truncated, info = play(pilot, 1, timeout_terminal=True)
+        assert terminated and not truncated and info[seen]
+    for timeout_terminal in (False, True):
+        env = make_env("Pendulum-v1", timeout_terminal=timeout_terminal)
+        env.reset(seed=0)
+        ends = [env.step(np.zeros(1, np.float32))[2:4] for _ in range(200)]
+        assert ends[:-1] == [(False, False)] * 199 and ends[-1] == ((True, False) if timeout_terminal else (False, True))
+    from td3walker.collect import Collector
+    from td3walker.envs import TimeOutTerminal
+
+    config = TD3Config.preset("td3").override("env.id", "Pendulum-v1").override("env.timeout_terminal", True)
+    wrapper, found = Collector(config).env, False
+    while hasattr(wrapper, "env") and not found:  # the training env carries the switch
+        found, wrapper = isinstance(wrapper, TimeOutTerminal), wrapper.env
+    assert found
+    with pytest.raises(td3walker.errors.ConfigError, match="env.timeout_terminal"):
+        TD3Config.preset("walker").override("env.timeout_terminal", True)  # walker: only a fall is terminal
+    with pytest.raises(td3walker.errors.EnvError, match="contradict"):
+        make_env(LUNAR, terminal_on_fall_only=True, timeout_terminal=True)
+
+
 def test_evaluate_and_compare_name_a_landers_crashes_and_landings_and_nothing_on_a_task_without_them(tmp_path,
                                                                                                      capsys):
     lander = random_policy(np.random.default_rng(0), obs=8, act=2).save(tmp_path / "l.safetensors", env_id=LUNAR)
