@@ -88,8 +88,10 @@ def card_facts(name: str) -> dict[str, str]:
     steps, hours = re.search(r"- whole run: (\d+) env steps, \d+ episodes \(the last one ended at\s+([\d.]+) h wall\)",
                              text).groups()
     failures = next(key for key in cells if key in ("fall rate", "crash rate"))
+    steps = int(steps)
     return {"score": cells["mean +- std"], "failures": f"{cells[failures]}{' crashes' if 'crash' in failures else ''}",
-            "preset": preset, "seed": seed, "steps": int(steps), "hours": float(hours), "command": command,
+            "preset": preset, "seed": seed, "steps": steps, "hours": float(hours), "command": command,
+            "trained": f"{steps / 1e6:.2f}M" if steps >= 1_000_000 else f"{steps // 1000}k",  # env steps, as a table says
             "one command": one.group(1) if one else command if not re.search(r"[,;] then ", command) else None}
 
 
@@ -101,7 +103,6 @@ def results_table(links: bool = True) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, env_id, recipe, paper, peers in SHIPPED:
         c = card_facts(name)
-        steps = f"{c['steps'] / 1e6:.2f}M" if c["steps"] >= 1_000_000 else f"{c['steps'] // 1000}k"
         shipped = f"[shipped](td3walker/policies/{name}.md)" if links else f"shipped ({name}.md)"
         if not links:
             command = f"`{c['command']}`"
@@ -110,7 +111,7 @@ def results_table(links: bool = True) -> str:
         else:
             command = f"[its steps](td3walker/policies/{name}.md#training)"
         lines.append(f"| {env_id} | {shipped} ({recipe or '`' + c['preset'] + '`'}, seed {c['seed']}) | "
-                     f"{c['score']} | {c['failures']} | {steps} env steps, {c['hours']:.2f} h | {paper} | {peers} | "
+                     f"{c['score']} | {c['failures']} | {c['trained']} env steps, {c['hours']:.2f} h | {paper} | {peers} | "
                      f"{command} |")
     return "\n".join(lines) + "\n"
 
@@ -120,10 +121,9 @@ def summary_table() -> str:
     lines = ["| env | shipped policy | 100 fresh episodes | failures | trained | the paper |", "|---|---|---|---|---|---|"]
     for name, env_id, recipe, paper, _ in SHIPPED:
         c = card_facts(name)
-        steps = f"{c['steps'] / 1e6:.2f}M" if c["steps"] >= 1_000_000 else f"{c['steps'] // 1000}k"
         failures = c["failures"] if "crashes" in c["failures"] else f"{c['failures']} falls"
         lines.append(f"| {env_id} | {recipe or '`' + c['preset'] + '`'}, seed {c['seed']} | {c['score']} | {failures} | "
-                     f"{steps} env steps, {c['hours']:.2f} h | {paper} |")
+                     f"{c['trained']} env steps, {c['hours']:.2f} h | {paper} |")
     return "\n".join(lines) + "\n"
 
 

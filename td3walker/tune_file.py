@@ -64,10 +64,8 @@ class TuneFile:
 
     def trial_config(self, params: dict[str, Any]) -> TD3Config:
         """A trial's config: the base with the searched ``params``, on the first seed, at the budget."""
-        config = self.base.override("training.seed", self.seeds[0]).override("training.total_steps", self.steps)
-        for key, value in params.items():
-            config = config.override(key, value)
-        return config
+        return with_overrides(self.base, {"training.seed": self.seeds[0], "training.total_steps": self.steps, **params},
+                              self.source)
 
     def confirm_sweep(self, params: dict[str, Any], note: str) -> tuple[str, Sweep]:
         """The sweep file that trains the preset as it is and the best ``params`` on every seed."""
