@@ -147,6 +147,19 @@ def test_without_ray_td3walker_imports_and_tune_and_sweep_say_what_to_install(tm
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
+def test_an_out_folder_holding_another_files_tune_is_refused_in_one_line(tmp_path):
+    pytest.importorskip("ray.tune")
+    (tmp_path / "tiny.toml").write_text(TINY)
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "tune.toml").write_text(TINY.replace("trials = 3", "trials = 4"))  # another tune's
+    out = subprocess.run([sys.executable, "-m", "td3walker.cli", "tune", str(tmp_path / "tiny.toml"), "--out",
+                          str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    (line,) = out.stderr.strip().splitlines()
+    assert line.startswith(f"td3walker: error: --out {tmp_path / 'out'} holds a tune of another file")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["tune.toml"]  # nothing else written
+
+
 def tune_command(path: Path, out: Path) -> list[str]:
     return [sys.executable, "-m", "td3walker.cli", "tune", str(path), "--out", str(out), "--jobs", "2", "--quiet"]
 
