@@ -43,11 +43,24 @@ def _int_at_least(minimum: int):
 
 
 _positive_int, _non_negative_int = _int_at_least(1), _int_at_least(0)
+SECONDS_PER = {"s": 1, "m": 60, "h": 3600}
+
+
+def _duration(text: str) -> int:
+    """An argparse type: a duration such as 7200, 90m or 2h, in whole seconds (at least one)."""
+    number, unit = (text[:-1], text[-1]) if text[-1:] in SECONDS_PER else (text, "s")
+    try:
+        seconds = round(float(number) * SECONDS_PER[unit])
+    except (ValueError, OverflowError):  # not a number, nan or inf
+        seconds = None
+    if seconds is None or not seconds >= 1:
+        raise argparse.ArgumentTypeError(f"expected a duration of at least 1 s, such as 7200, 90m or 2h, got '{text}'")
+    return seconds
 
 
 def _add_train(sub) -> None:
     train = sub.add_parser("train", help="train a policy", description="Train TD3. Settings apply in order: "
-                           "--preset, then --config, then each --set, then --seed/--steps/--eval-every.")
+                           "--preset, then --config, then each --set, then --seed/--steps/--eval-every/--time-limit.")
     train.add_argument("--preset", help="preset name (default: walker, or with --env the task's own preset, else "
                        "td3: plain TD3; see `td3walker presets`)")
     train.add_argument("--env", metavar="ID", help="the gymnasium task, short for --set env.id=ID (any Box task; "
@@ -59,11 +72,14 @@ def _add_train(sub) -> None:
     train.add_argument("--steps", type=_positive_int, help="env steps to train (training.total_steps)")
     train.add_argument("--eval-every", type=_non_negative_int, metavar="N",
                        help="evaluate every N env steps; 0 turns evaluation off (training.eval_every)")
+    train.add_argument("--time-limit", type=_duration, metavar="DURATION",
+                       help="also end the run once its clock passes DURATION (7200, 90m, 2h), as at the end of its "
+                       "budget (training.time_limit)")
     train.add_argument("--run-dir", metavar="DIR", help="where the run is written (default: runs/NAME-seedS-TIME)")
     train.add_argument("--resume", metavar="RUN_DIR",
                        help="continue this run from its last checkpoint (only --steps may change it); "
-                       "with --run-dir, continue it there instead, where --config, --set, --steps and "
-                       "--eval-every may change its settings (a branch; RUN_DIR is left as it is)")
+                       "with --run-dir, continue it there instead, where --config, --set, --steps, "
+                       "--eval-every and --time-limit may change its settings (a branch; RUN_DIR is left as it is)")
     train.add_argument("--restart", metavar="RUN_DIR",
                        help="start again, from its config.toml, a run stopped before its first checkpoint")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -227,7 +243,8 @@ def cmd_train(args) -> int:
         given = [flag for flag, value in (("--resume", args.resume), ("--preset", args.preset), ("--env", args.env),
                                           ("--config", args.config),
                                           ("--set", args.overrides), ("--seed", args.seed), ("--steps", args.steps),
-                                          ("--eval-every", args.eval_every), ("--run-dir", args.run_dir))
+                                          ("--eval-every", args.eval_every), ("--time-limit", args.time_limit),
+                                          ("--run-dir", args.run_dir))
                  if value not in (None, [])]
         if given:
             raise TD3WalkerError(f"--restart starts a run again as it was configured; drop {', '.join(given)}")
@@ -237,14 +254,16 @@ def cmd_train(args) -> int:
         fixed = [flag for flag, value in (("--preset", args.preset), ("--env", args.env), ("--seed", args.seed))
                  if value is not None]
         branchable = [flag for flag, value in (("--config", args.config), ("--set", args.overrides),
-                                               ("--eval-every", args.eval_every)) if value not in (None, [])]
+                                               ("--eval-every", args.eval_every), ("--time-limit", args.time_limit))
+                      if value not in (None, [])]
         if args.run_dir and fixed:
             raise TD3WalkerError(f"--resume with --run-dir branches a run, which keeps its preset and seed; "
                                  f"drop {', '.join(fixed)}")
         if args.run_dir:
             changes = [parse_override(text) for text in args.overrides]
             changes += [(key, value) for key, value in (("training.total_steps", args.steps),
-                                                        ("training.eval_every", args.eval_every)) if value is not None]
+                                                        ("training.eval_every", args.eval_every),
+                                                        ("training.time_limit", args.time_limit)) if value is not None]
             return _report(branch(args.resume, args.run_dir, dict(changes), args.config, progress=not args.quiet))
         if fixed:
             raise TD3WalkerError(f"--resume continues a run as it was configured; drop {', '.join(fixed + branchable)}")
@@ -270,7 +289,7 @@ def train_config(args) -> "TD3Config":
     for text in args.overrides:
         config = config.override(*parse_override(text))
     for key, value in (("training.seed", args.seed), ("training.total_steps", args.steps),
-                       ("training.eval_every", args.eval_every)):
+                       ("training.eval_every", args.eval_every), ("training.time_limit", args.time_limit)):
         if value is not None:
             config = config.override(key, value)
     return config
@@ -278,7 +297,8 @@ def train_config(args) -> "TD3Config":
 
 def _report(result) -> int:
     best = f"{result.best_eval:.1f}" if result.best_eval is not None else "none"
-    print(f"{'interrupted' if result.interrupted else 'finished'}: {result.env_steps} env steps, "
+    ended = "interrupted" if result.interrupted else "finished at its time limit" if result.timed_out else "finished"
+    print(f"{ended}: {result.env_steps} env steps, "
           f"{result.episodes} episodes, {result.updates} updates in {result.wall_seconds:.0f} s; best eval {best}")
     if result.learning_steps_per_second:
         print(f"throughput while learning: {result.learning_steps_per_second:.0f} env steps/s")

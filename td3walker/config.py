@@ -87,6 +87,9 @@ class NoiseConfig:
 @dataclass(frozen=True)
 class TrainingConfig:
     total_steps: int = 300_000
+    # seconds on the run's clock (summed over its resumes); > 0: the run also ends at the first chunk
+    # end past it, as at the end of its budget (a wall-clock budget, e.g. a cluster job's). 0: none.
+    time_limit: int = 0
     seed: int = 0
     eval_every: int = 10_000  # env steps; 0 turns periodic evaluation off
     eval_episodes: int = 10
@@ -106,6 +109,11 @@ class TrainingConfig:
     # same run bit for bit).
     learner_threads: int = 0
     preset: str = ""  # name of the preset this config came from, for the record
+
+    def budget_spent(self, env_steps: int, wall_seconds: float) -> bool:
+        """Whether a run at ``env_steps`` and ``wall_seconds`` on its clock has trained its budget:
+        its env steps, or its time limit."""
+        return env_steps >= self.total_steps or 0 < self.time_limit <= wall_seconds
 
 
 @dataclass(frozen=True)
@@ -223,6 +231,8 @@ DESCRIPTIONS = {
     "noise.decay_steps": "linear: env steps after learning starts to go from sigma to sigma_final",
     "noise.decay_rate": "exponential: factor applied to sigma at the end of every episode",
     "training.total_steps": "env steps to train",
+    "training.time_limit": "seconds on the run's clock (summed over resumes) after which the run ends as at the "
+                           "end of its budget, at the first chunk end past it; 0: none",
     "training.seed": "seed of the networks, replay sampling, noise and episodes; evaluations use their own seeds from it",
     "training.eval_every": "env steps between evaluations on the true reward; 0 turns them off",
     "training.eval_episodes": "deterministic episodes per evaluation",
@@ -336,6 +346,7 @@ def validate(config: TD3Config, check=_check) -> None:
     check(noise.schedule != "exponential" or noise.sigma_final <= noise.sigma, "noise.sigma_final",
           f"<= noise.sigma ({noise.sigma}) with the exponential schedule, which decays down to it", noise.sigma_final)
     check(tr.total_steps >= 1, "training.total_steps", ">= 1", tr.total_steps)
+    check(tr.time_limit >= 0, "training.time_limit", ">= 0 seconds (0: none)", tr.time_limit)
     check(0 <= tr.seed < 2**32, "training.seed", "in [0, 2**32)", tr.seed)  # what a JAX key holds
     check(tr.eval_every >= 0, "training.eval_every", ">= 0 (0 turns evaluation off)", tr.eval_every)
     check(tr.eval_episodes >= 1, "training.eval_episodes", ">= 1", tr.eval_episodes)

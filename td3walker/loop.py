@@ -66,6 +66,7 @@ class RunResult:
     # env steps/s once learning started, without the time spent checkpointing or waiting for
     # an evaluation (evaluations run beside training, in a thread)
     learning_steps_per_second: float | None = None
+    timed_out: bool = False  # ended by training.time_limit before its env steps were spent
 
     @property
     def policy_path(self) -> Path:
@@ -216,7 +217,7 @@ def run_loop(training: Training, progress: bool = False) -> RunResult:
     with run.stop as stop:
         try:
             run.learner.start()
-            while counters.env_steps < t.total_steps and stop.signal is None:
+            while not t.budget_spent(counters.env_steps, run.clock()) and stop.signal is None:
                 before, n = counters.env_steps, chunk_length(run.config, counters.env_steps)
                 run.mark_chunk_start()
                 # select actions with exploration noise and observe reward and new state
@@ -240,6 +241,7 @@ def run_loop(training: Training, progress: bool = False) -> RunResult:
                 bar.update(n)
                 bar.set_postfix_str(run.postfix(), refresh=False)
             interrupted = stop.signal is not None
+            timed_out = not interrupted and counters.env_steps < t.total_steps
             steps_per_second = speed.steps_per_second(counters.env_steps, run.learner)
             wind_down(run, interrupted)
         except TrainingDiverged:  # the learner is NaN: keep the last checkpoint and policies as they are
@@ -262,7 +264,7 @@ def run_loop(training: Training, progress: bool = False) -> RunResult:
     state = run.learner.state
     return RunResult(run.run_dir.path, counters.env_steps, counters.episodes, int(state.updates),
                      int(state.actor_updates), run.clock(), counters.best_eval, run.evaluator.last, interrupted,
-                     steps_per_second)
+                     steps_per_second, timed_out)
 
 
 def wind_down(run: Training, interrupted: bool) -> None:
@@ -326,7 +328,12 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
     collector = None
     try:
         path = directory.resumable_checkpoint()
-        config, done = directory.config, checkpoint.read_loop_state(path)["env_steps"]
+        config, loop = directory.config, checkpoint.read_loop_state(path)
+        done, limit = loop["env_steps"], config.training.time_limit
+        if 0 < limit <= loop["wall_seconds"]:
+            raise TD3WalkerError(f"{run_dir} has trained for its time limit (training.time_limit = {limit} s on its "
+                                 f"clock): branch it into a new directory with a higher one (`td3walker train "
+                                 f"--resume {run_dir} --run-dir NEW_DIR --time-limit DURATION`)")
         if total_steps is None and done >= config.training.total_steps:
             raise TD3WalkerError(f"{run_dir} has already trained its {done} env steps: raise its budget with "
                                  f"{ARG}", argument="total_steps")

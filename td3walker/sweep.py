@@ -37,12 +37,19 @@ STOP_WAIT_SECONDS = 300  # how long Ctrl-C waits for the runs to save their chec
 
 # -- what a run directory holds -----------------------------------------------------------
 
-def trained_steps(run_dir: Path) -> int | None:
-    """Env steps of the run's last usable checkpoint; None when it has none."""
+def trained(run_dir: Path) -> tuple[int, float] | None:
+    """(env steps, seconds on the run's clock) of the run's last usable checkpoint; None when it has none."""
     path = run_dir / checkpoint.CHECKPOINT_NAME
     if not path.exists() and not path.with_name(checkpoint.PREVIOUS_NAME).exists():
         return None
-    return int(checkpoint.read_loop_state(checkpoint.usable(path))["env_steps"])
+    loop = checkpoint.read_loop_state(checkpoint.usable(path))
+    return int(loop["env_steps"]), float(loop["wall_seconds"])
+
+
+def trained_steps(run_dir: Path) -> int | None:
+    """Env steps of the run's last usable checkpoint; None when it has none."""
+    done = trained(run_dir)
+    return None if done is None else done[0]
 
 
 # how many threads compute a run, not what it computes (docs/tried.md): a kept run trained with another count is kept
@@ -64,7 +71,8 @@ def check_kept(run: SweepRun, run_dir: Path) -> str:
         return "new"  # or created and stopped before its config was written: only its lock file
     kept = _compared(TD3Config.from_toml(run_dir / CONFIG_NAME))
     wanted = _compared(run.config)
-    steps = trained_steps(run_dir)
+    done = trained(run_dir)
+    steps = None if done is None else done[0]
     if steps is not None and steps >= wanted["training.total_steps"]:
         wanted["training.total_steps"] = kept["training.total_steps"]  # trained past the budget: as good
     elif steps is not None and kept["training.total_steps"] < wanted["training.total_steps"]:
@@ -75,7 +83,7 @@ def check_kept(run: SweepRun, run_dir: Path) -> str:
                              f"away, or give the sweep another --out")
     if steps is None:
         return "restart"
-    return "done" if steps >= run.config.training.total_steps else "resume"
+    return "done" if run.config.training.budget_spent(*done) else "resume"
 
 
 # -- one run, in a Ray worker --------------------------------------------------------------

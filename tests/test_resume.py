@@ -359,3 +359,42 @@ def test_branch_bad_input(tmp_path, capsys):
     assert "algorithm.tau" in capsys.readouterr().err
     assert main(["train", "--resume", str(source), "--set", "algorithm.tau=0.01"]) == 2
     assert "--run-dir NEW_DIR" in capsys.readouterr().err
+
+
+def test_a_time_limit_ends_the_run_as_its_budget_would_and_a_branch_raises_it(tmp_path, capsys):
+    from td3walker.sweep import check_kept
+    from td3walker.sweep_file import SweepRun
+
+    timed = config().override("training.total_steps", 10_000_000).override("training.time_limit", 2)
+    result = td3walker.train(timed, tmp_path / "run", tensorboard=False)
+    assert result.timed_out and not result.interrupted
+    assert 0 < result.env_steps < 10_000_000 and result.wall_seconds >= 2
+    _, loop = read_checkpoint(tmp_path / "run")
+    assert loop["env_steps"] == result.env_steps and loop["wall_seconds"] >= 2
+    last_eval = (tmp_path / "run" / "evaluations.csv").read_text().splitlines()[-1]
+    assert last_eval.split(",")[0] == str(result.env_steps)  # a final evaluation, as at the end of a budget
+    assert td3walker.load_policy(tmp_path / "run" / "policy.safetensors").metadata["steps_trained"] == result.env_steps
+    assert check_kept(SweepRun("v", 0, timed), tmp_path / "run") == "done"  # a sweep keeps it as it is
+
+    with pytest.raises(TD3WalkerError, match=r"has trained for its time limit \(training.time_limit = 2 s"):
+        td3walker.resume(tmp_path / "run")
+    assert main(["train", "--resume", str(tmp_path / "run"), "--steps", "20000000"]) == 2
+    assert "--run-dir NEW_DIR --time-limit DURATION" in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["train", "--resume", str(tmp_path / "run"), "--run-dir", str(tmp_path / "longer"),
+                 "--time-limit", "4s", "--quiet"]) == 0
+    assert "finished at its time limit" in capsys.readouterr().out
+    _, longer = read_checkpoint(tmp_path / "longer")
+    assert longer["env_steps"] > result.env_steps and longer["wall_seconds"] >= 4
+
+
+def test_a_time_limit_that_is_not_a_duration_is_refused_in_one_line(tmp_path, capsys):
+    for text in ("0", "-5m", "2 hours", "inf"):
+        with pytest.raises(SystemExit) as stop:
+            main(["train", f"--time-limit={text}", "--run-dir", str(tmp_path / "run")])
+        assert stop.value.code == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"expected a duration of at least 1 s, such as 7200, 90m or 2h, got '{text}'" in err
+    assert main(["train", "--set", "training.time_limit=-1", "--run-dir", str(tmp_path / "run")]) == 2
+    assert "training.time_limit" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
