@@ -1,5 +1,5 @@
 """Rebuild every results table in README.md and docs/ (benchmarks, index, guide) from the committed data: the
-run CSVs in benchmarks/learning-runs and the shipped policies' cards in td3walker/policies.
+run CSVs in benchmarks/learning-runs and benchmarks/sweep-runs and the shipped policies' cards in td3walker/policies.
 
     python benchmarks/tables.py            # rewrite the tables in place (and --plots: their curves)
     python benchmarks/tables.py --check    # exit 1, naming each table that differs from its data
@@ -22,15 +22,15 @@ RUNS = ROOT / "benchmarks" / "learning-runs"
 CARDS = ROOT / "td3walker" / "policies"
 TABLE = re.compile(r"(<!-- table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end of table -->)", re.S)
 
-# the run folders behind each sweep table: (variants, threshold, the sweep file that trains them)
+# each sweep table: (the folder of its runs, its variants, the threshold, the sweep file that trains them)
 SWEEP_TABLES = {
-    "ablation": (["walker", "walker-baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
+    "ablation": (RUNS, ["walker", "walker-baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
                  "benchmarks/sweeps/ablation-gymnasium.toml, 2026-12-13"),
-    "v3-presets": (["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
+    "v3-presets": (RUNS, ["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
                    "benchmarks/sweeps/v3-candidates-300k.toml and fast-screens-50k.toml"),
-    "lunar": (["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
+    "lunar": (RUNS, ["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
               "benchmarks/sweeps/lunar.toml"),
-    "hardcore": (["hardcore", "hardcore-plus", "hardcore-plus-b128"], 300.0,
+    "hardcore": (RUNS, ["hardcore", "hardcore-plus", "hardcore-plus-b128"], 300.0,
                  "`td3walker train --preset NAME --seed S` (hardcore-plus-b128: with --set algorithm.batch_size=128)"),
 }
 # the shipped policies, in the README's order, with the paper's score and the best published peers
@@ -129,13 +129,14 @@ def summary_table() -> str:
 
 def sweep_reports() -> dict[str, tuple]:
     """Each sweep table's (variant rows, run rows), read once for its table and its plot."""
-    return {name: sweep_report(RUNS, threshold, variants) for name, (variants, threshold, _) in SWEEP_TABLES.items()}
+    return {name: sweep_report(runs, threshold, variants) for name, (runs, variants, threshold, _) in SWEEP_TABLES.items()}
 
 
 def sweep_table(name: str, report: tuple) -> str:
-    variants, threshold, source = SWEEP_TABLES[name]
+    folder, variants, threshold, source = SWEEP_TABLES[name]
     rows, runs = report
-    command = f"td3walker sweep report benchmarks/learning-runs --variants {' '.join(variants)} --threshold {threshold:g}"
+    command = (f"td3walker sweep report {folder.relative_to(ROOT)} --variants {' '.join(variants)} "
+               f"--threshold {threshold:g}")
     return (render(rows, runs, markdown=True, per_run=False) + "\n\n"
             f"Runs: {source}. This table: `{command} --markdown`.\n")
 
