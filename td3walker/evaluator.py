@@ -38,7 +38,7 @@ class Evaluator:
 
         def run() -> None:  # in the eval thread: numpy and the env only
             try:
-                result = run_episodes(policy, self.config.env.id, t.eval_episodes, training_eval_seed(t.seed),
+                result = run_episodes(policy.act_float32, self.config.env.id, t.eval_episodes, training_eval_seed(t.seed),
                                       policy=policy)
                 future.set_result((result, self.clock()))
             except BaseException as exc:

@@ -221,7 +221,7 @@ def run_loop(training: Training, progress: bool = False) -> RunResult:
                 before, n = counters.env_steps, chunk_length(run.config, counters.env_steps)
                 run.mark_chunk_start()
                 # select actions with exploration noise and observe reward and new state
-                chunk = run.collector.collect(n, run.exploring_policy(), counters, run.log_episode)
+                chunk = run.collector.collect(n, run.exploring_policy().act_float32, counters, run.log_episode)
                 run.learner.refresh_actor(n)  # waits for the chunk in flight: one chunk of updates old
                 run.log_learner()
                 # store the transitions; update the critics, every policy_delay-th time the actor and targets

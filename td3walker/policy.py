@@ -55,14 +55,26 @@ class Policy:
         return self.metadata.get("env_id")
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The actions computed in float64 and rounded to float32 once: the same on every CPU. In
+        float32 the last digits depend on the CPU's vector units (how a matmul sums), and a walker's
+        physics turns such a difference into another episode (docs/notes/results.md, 2026-12-18)."""
+        return self._act(obs, np.float64)
+
+    def act_float32(self, obs: np.ndarray) -> np.ndarray:
+        """The same actions computed in float32 throughout: training explores and evaluates with
+        it (faster, and its runs stay as they were), so its last digits depend on the CPU."""
+        return self._act(obs, np.float32)
+
+    def _act(self, obs: np.ndarray, dtype) -> np.ndarray:
         x = np.asarray(obs, np.float32)
         if x.shape[-1:] != (self.obs_dim,) or x.ndim not in (1, 2):
             raise ValueError(f"expected an observation of shape ({self.obs_dim},) or (n, {self.obs_dim}), got {x.shape}")
+        x = x.astype(dtype, copy=False)
         for layer in self.layers[:-1]:
-            x = np.maximum(x @ layer["w"] + layer["b"], 0.0)
+            x = np.maximum(x @ layer["w"].astype(dtype, copy=False) + layer["b"], 0.0)
         last = self.layers[-1]
-        action = np.tanh(x @ last["w"] + last["b"]) * self._scale + self._offset
-        return np.clip(action, self.action_low, self.action_high).astype(np.float32, copy=False)
+        action = np.tanh(x @ last["w"].astype(dtype, copy=False) + last["b"]) * self._scale + self._offset
+        return np.clip(action.astype(np.float32, copy=False), self.action_low, self.action_high)
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """SB3-style alias; the actor is deterministic."""

@@ -122,7 +122,8 @@ def evaluate_snapshots(run_dir: Path, config: TD3Config) -> list[dict]:
             continue
         policy = load_policy_file(path)
         start = time.perf_counter()
-        result = run_episodes(policy, config.env.id, t.eval_episodes, training_eval_seed(t.seed), policy=policy)
+        result = run_episodes(policy.act_float32, config.env.id, t.eval_episodes, training_eval_seed(t.seed),
+                              policy=policy)  # as the run's own evaluations
         done[step] = {"env_steps": step, "mean": result.mean, "std": result.std, "min": result.min,
                       "fall_rate": result.fall_rate, "episodes": result.episodes,
                       "run_seconds": policy.metadata.get("wall_seconds", float("nan")),

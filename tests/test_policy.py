@@ -210,3 +210,27 @@ def test_a_policy_of_the_removed_observation_history_is_refused_and_one_of_the_d
     from td3walker.cli import main
 
     assert main(["evaluate", str(tmp_path / "three.safetensors")]) == 2
+
+
+def test_actions_are_computed_in_float64_so_the_order_of_a_sum_does_not_change_them():
+    """Another CPU's float32 matmul sums in another order (its vector units): here, the same network
+    with its hidden units permuted. In float32 (training's path) actions change in their last digits,
+    which a walker's physics turns into another episode; policy(obs) rounds once, from float64, and
+    gives the same actions. Both are checked against a float64 computation."""
+    policy = load_policy("BipedalWalkerHardcore-v3")
+    order = np.random.default_rng(0).permutation(policy.layers[0]["w"].shape[1])
+    layers = [dict(layer) for layer in policy.layers]
+    layers[0] = {"w": layers[0]["w"][:, order], "b": layers[0]["b"][order]}
+    layers[1] = dict(layers[1], w=layers[1]["w"][order])
+    permuted = Policy(layers, policy.action_low, policy.action_high)
+    obs = np.random.default_rng(1).standard_normal((2000, policy.obs_dim)).astype(np.float32)
+    assert not np.array_equal(permuted.act_float32(obs), policy.act_float32(obs))
+    np.testing.assert_array_equal(permuted(obs), policy(obs))
+    x = np.float64(obs)
+    for layer in policy.layers[:-1]:
+        x = np.maximum(x @ np.float64(layer["w"]) + layer["b"], 0)
+    scale, offset = (policy.action_high - policy.action_low) / 2, (policy.action_high + policy.action_low) / 2
+    exact = np.tanh(x @ np.float64(policy.layers[-1]["w"]) + policy.layers[-1]["b"]) * scale + offset
+    np.testing.assert_array_equal(policy(obs), exact.astype(np.float32))
+    np.testing.assert_allclose(policy.act_float32(obs), exact, atol=1e-4)
+    assert policy(obs[0]).dtype == policy.act_float32(obs[0]).dtype == np.float32

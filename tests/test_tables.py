@@ -29,7 +29,7 @@ def test_a_table_that_differs_from_its_data_is_named(tmp_path):
     readme = (ROOT / "README.md").read_text()
     assert "<!-- table: results -->\n" + built["results"] + "<!-- end of table -->" in readme
     changed = tmp_path / "README.md"
-    changed.write_text(readme.replace("336.4 +- 0.4", "337.4 +- 0.4"))
+    changed.write_text(readme.replace("336.4 +- 0.3", "337.4 +- 0.3"))
     assert tables.stale([changed], built) == [f"{changed}: results"]
     assert tables.stale([ROOT / "README.md"], built) == []
 

@@ -162,8 +162,8 @@ def test_a_shipped_policy_exported_to_onnx_acts_as_the_numpy_policy_in_onnxrunti
         obs = np.random.default_rng(n).standard_normal((n, policy.obs_dim)).astype(np.float32)
         (action,) = session.run(["action"], {"obs": obs})
         assert action.shape == (n, policy.act_dim)
-        # two float32 computations of the same network: their sums round apart by up to ~4e-5 at
-        # width 256, as far as either is from a float64 computation (docs/export.md)
+        # onnxruntime's float32 sums round up to ~4e-5 away from the policy's float64 at width 256
+        # (docs/export.md)
         np.testing.assert_allclose(action, policy(obs), atol=1e-4)
         assert (action >= policy.action_low).all() and (action <= policy.action_high).all()
     props = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
