@@ -55,9 +55,9 @@ class Policy:
         return self.metadata.get("env_id")
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """The actions computed in float64 and rounded to float32 once: the same on every CPU. In
-        float32 the last digits depend on the CPU's vector units (how a matmul sums), and a walker's
-        physics turns such a difference into another episode (docs/notes/results.md, 2026-12-18)."""
+        """The actions computed in float64 and rounded to float32 once, so that they do not depend on
+        how the CPU's vector units round a float32 sum: a walker's physics turns such last digits into
+        another episode (docs/notes/results.md, 2026-12-18)."""
         return self._act(obs, np.float64)
 
     def act_float32(self, obs: np.ndarray) -> np.ndarray:
