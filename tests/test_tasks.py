@@ -9,6 +9,7 @@ import td3walker
 from td3walker import TD3Config
 from td3walker.cli import main
 from td3walker.envs import make_env
+from td3walker.logs import read_csv
 
 from test_policy import random_policy
 
@@ -179,3 +180,21 @@ def test_export_bad_input_is_one_line(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_mujoco_task_trains_with_plain_td3_and_refuses_a_failure_switch(tmp_path, capsys):
+    """MuJoCo's Hopper-v5 (the `[mujoco]` extra): `--env` picks the td3 preset; its episodes end
+    where gymnasium ends them (a fall terminates, 1,000 steps truncate); the walkers' failure
+    switches are refused, since td3walker does not read Hopper's failure."""
+    run = tmp_path / "hopper"
+    assert main(["train", "--env", "Hopper-v5", "--steps", "600", "--set", "algorithm.learning_starts=300",
+                 "--set", "algorithm.hidden_width=32", "--eval-every", "600", "--set", "training.eval_episodes=1",
+                 "--run-dir", str(run), "--quiet"]) == 0
+    assert "finished: 600 env steps" in capsys.readouterr().out
+    config = TD3Config.from_toml(run / "config.toml")
+    assert (config.training.preset, config.env.id) == ("td3", "Hopper-v5")
+    lengths = [int(row["length"]) for row in read_csv(run / "episodes.csv")]
+    assert lengths and max(lengths) < 1000  # random and early actions: every episode a fall
+    assert main(["train", "--env", "Hopper-v5", "--set", "env.fall_reward=-1", "--run-dir", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "not 'Hopper-v5'" in err and len(err.strip().splitlines()) == 1
