@@ -31,14 +31,15 @@ SWEEP_TABLES = {
     "lunar": (RUNS, ["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
               "benchmarks/sweeps/lunar.toml"),
     "hardcore": (RUNS, ["hardcore", "hardcore-plus", "hardcore-plus-b128"], 300.0,
-                 "`td3walker train --preset NAME --seed S` (hardcore-plus-b128: with --set algorithm.batch_size=128)"),
+                 "`td3walker train --preset NAME --seed S` (hardcore-plus: the preset at batch 256, as it was before 2026-12-18; "
+                 "hardcore-plus-b128: at 128, as it is since)"),
 }
 # the shipped policies, in the README's order, with the paper's score and the best published peers
 # (the recipe in a word where the card's command sets more than its preset: the card has it whole)
 SHIPPED = [
     ("bipedalwalker-v3", "BipedalWalker-v3", "`walker-plus` recipe", "318.6",
      "RL Zoo TD3 306.0 at 1M, TQC 329.8 at 500k"),
-    ("bipedalwalkerhardcore-v3", "BipedalWalkerHardcore-v3", "`hardcore-plus` at batch 128", "~280 after > 10 h",
+    ("bipedalwalkerhardcore-v3", "BipedalWalkerHardcore-v3", "`hardcore-plus` recipe", "~280 after > 10 h",
      "RL Zoo TD3 -98.1 at 10M, TQC 235.2 at 2M"),
     ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "`lunar`, its 150k-200k average", "(future work)",
      "RL Zoo (v2) TD3 207.5 at 300k, SAC 260.4 and TQC 278.0 at 500k"),
@@ -55,8 +56,8 @@ PRESETS = [
      "the shipped v3 recipe (seed 3 on 2026-12-15's code: 336.4; today: 311.8, 6% falls)"),
     ("walker-baseline", "none: plain TD3", "no seed of 3 reached 300 in 300k steps"),
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
-    ("hardcore-plus", "width 256, layer-normed critics, weight average from 1.5M",
-     "seed 2, 2 hours alone: its average from 1M, 295.0 on 500 fresh episodes"),
+    ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
+     "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; other seeds not yet measured"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-200k average"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",

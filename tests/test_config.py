@@ -14,10 +14,11 @@ def test_presets_exist_and_differ_as_documented():
     assert walker.noise.schedule == "linear" and walker.noise.sigma > walker.noise.sigma_final
     assert hardcore.env.id == "BipedalWalkerHardcore-v3" and hardcore.algorithm.hidden_width == 190
     assert hardcore.env.fall_reward == -1.0 and hardcore.env.terminal_on_fall_only
-    plus = TD3Config.preset("hardcore-plus")  # the faithful preset plus switches, nothing else changed
-    assert plus.algorithm.hidden_width == 256 and plus.algorithm.critic_layer_norm
+    plus = TD3Config.preset("hardcore-plus")  # the faithful preset plus switches, batches of 128, a longer budget
+    assert plus.algorithm.hidden_width == 256 and plus.algorithm.critic_layer_norm and plus.algorithm.batch_size == 128
     faithful = plus.override("training.average_from", 0).override("algorithm.hidden_width", 190)
-    faithful = faithful.override("algorithm.critic_layer_norm", False)
+    faithful = faithful.override("algorithm.critic_layer_norm", False).override("algorithm.batch_size", 256)
+    faithful = faithful.override("training.total_steps", 2_000_000)
     assert faithful.override("training.preset", "hardcore") == hardcore
     assert hardcore.training.average_from == 0 and plus.training.average_from == 1_500_000
     assert base.env.fall_reward == -100.0 and not base.env.terminal_on_fall_only
