@@ -15,7 +15,7 @@ The public API:
 - ``compare(policies, env_id=None, episodes=100, seed=0)``: policies on the same episodes,
   each with its paired difference to the first.
 - ``report(run_dir, thresholds=None)``: when a run first reached each score, and how it held.
-- ``Policy``: ``policy(obs)`` gives float32 actions, numpy only.
+- ``Policy``: ``policy(obs)`` gives float32 actions (computed in float64, rounded once), numpy only.
 """
 
 from td3walker.api import average, branch, compare, evaluate, load_policy, report, resume, train
