@@ -110,10 +110,14 @@ class TrainingConfig:
     learner_threads: int = 0
     preset: str = ""  # name of the preset this config came from, for the record
 
+    def time_spent(self, wall_seconds: float) -> bool:
+        """Whether a run at ``wall_seconds`` on its clock has reached its time limit (never without one)."""
+        return 0 < self.time_limit <= wall_seconds
+
     def budget_spent(self, env_steps: int, wall_seconds: float) -> bool:
         """Whether a run at ``env_steps`` and ``wall_seconds`` on its clock has trained its budget:
         its env steps, or its time limit."""
-        return env_steps >= self.total_steps or 0 < self.time_limit <= wall_seconds
+        return env_steps >= self.total_steps or self.time_spent(wall_seconds)
 
 
 @dataclass(frozen=True)

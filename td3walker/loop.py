@@ -329,9 +329,10 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
     try:
         path = directory.resumable_checkpoint()
         config, loop = directory.config, checkpoint.read_loop_state(path)
-        done, limit = loop["env_steps"], config.training.time_limit
-        if 0 < limit <= loop["wall_seconds"]:
-            raise TD3WalkerError(f"{run_dir} has trained for its time limit (training.time_limit = {limit} s on its "
+        done = loop["env_steps"]
+        if config.training.time_spent(loop["wall_seconds"]):
+            raise TD3WalkerError(f"{run_dir} has trained for its time limit (training.time_limit = "
+                                 f"{config.training.time_limit} s on its "
                                  f"clock): branch it into a new directory with a higher one (`td3walker train "
                                  f"--resume {run_dir} --run-dir NEW_DIR --time-limit DURATION`)")
         if total_steps is None and done >= config.training.total_steps:
