@@ -76,6 +76,14 @@ def test_config_reference_replaces_its_marker_only():
     assert hook.on_page_markdown("# Other\n", None, None, None) == "# Other\n"
 
 
+def test_every_function_the_api_page_documents_is_exported_by_the_package():
+    import td3walker
+
+    documented = re.findall(r"^::: td3walker\.api\.(\w+)$", (ROOT / "docs" / "api.md").read_text(), re.M)
+    assert documented and set(documented) <= set(td3walker.__all__), set(documented) - set(td3walker.__all__)
+    assert all(getattr(td3walker, name) is getattr(importlib.import_module("td3walker.api"), name) for name in documented)
+
+
 def broken_links(site: Path) -> list[str]:
     """Every relative href or src of the built pages that names a missing file or anchor."""
     pages = {p.resolve(): p.read_text() for p in site.rglob("*.html")}
