@@ -9,8 +9,8 @@ The public API:
   its first checkpoint.
 - ``evaluate(policy, env_id=None, episodes=10, seed=0) -> EvalResult``: deterministic,
   on the unmodified env and its true reward.
-- ``load_policy(path) -> Policy``: a policy file, a run directory, or an env id
-  (``"BipedalWalker-v3"``) for the policy shipped in the package.
+- ``load_policy(path) -> Policy``: a policy file, a run directory (its average if training kept
+  one, else its best policy), or an env id (``"BipedalWalker-v3"``) for the policy shipped in the package.
 - ``average(run_dir, from_step=0, to_step=None) -> Policy``: the weight average of the
   policies a run evaluated in that window of env steps.
 - ``compare(policies, env_id=None, episodes=100, seed=0)``: policies on the same episodes,

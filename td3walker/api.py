@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 from td3walker.config import DEFAULT_PRESET, TD3Config
 from td3walker.errors import PolicyFileError, TD3WalkerError
 from td3walker.evaluate import EvalResult, evaluate_policy
-from td3walker.policy import BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies, load_policy_file
+from td3walker.policy import AVERAGE_NAME, BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies, load_policy_file
 
 if TYPE_CHECKING:
     from td3walker.loop import RunResult
@@ -69,17 +69,23 @@ def shipped_policy_path(env_id: str) -> Path:
     return path
 
 
+# what a run directory stands for, the first that exists: the average its recipe asked for
+# (training.average_from), else its best policy by evaluation, else its final policy
+RUN_POLICIES = (AVERAGE_NAME, BEST_NAME, POLICY_NAME)
+
+
 def policy_path(path: str | Path) -> Path:
-    """A policy file itself, a run directory's best policy (its final one if it has no best),
-    or, given an env id such as ``BipedalWalker-v3``, the policy shipped for it."""
+    """A policy file itself, a run directory's policy (its ``average.safetensors`` if training kept
+    one, else its best, else its final one), or, given an env id such as ``BipedalWalker-v3``, the
+    policy shipped for it."""
     if not Path(path).exists() and str(path) in SHIPPED_POLICIES:
         return shipped_policy_path(str(path))
     path = Path(path)
     if path.is_dir():
-        for name in (BEST_NAME, POLICY_NAME):
+        for name in RUN_POLICIES:
             if (path / name).is_file():
                 return path / name
-        raise PolicyFileError(f"run directory {path} holds no {BEST_NAME} or {POLICY_NAME}")
+        raise PolicyFileError(f"run directory {path} holds no {' or '.join(RUN_POLICIES)}")
     if not path.exists():
         raise PolicyFileError(f"policy not found: {path} (give a .safetensors policy file, a run directory "
                               f"or an env id with a shipped policy: {', '.join(SHIPPED_POLICIES)})")
