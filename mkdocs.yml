@@ -4,8 +4,6 @@
 site_name: td3walker
 site_description: TD3 that teaches BipedalWalker to walk, faithful to the paper, fast on a CPU
 docs_dir: docs
-exclude_docs: |
-  hooks/
 strict: true
 use_directory_urls: false  # pages as NAME.html, so site/index.html opens and links work without a server
 
@@ -29,9 +27,6 @@ nav:
   - What we tried: tried.md
   - Lab notes: notes/results.md
   - Changelog: changelog.md
-
-hooks:
-  - docs/hooks/config_reference.py  # config.md's tables, generated from td3walker/config.py
 
 plugins:
   - search

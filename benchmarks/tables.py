@@ -1,5 +1,6 @@
-"""Rebuild every results table in README.md and docs/ (benchmarks, index, guide) from the committed data: the
-run CSVs in benchmarks/learning-runs and benchmarks/sweep-runs and the shipped policies' cards in td3walker/policies.
+"""Rebuild every generated table in README.md and docs/ (benchmarks, index, guide, config): the results from the
+committed data (the run CSVs in benchmarks/learning-runs and benchmarks/sweep-runs, the shipped policies' cards in
+td3walker/policies), the config reference from td3walker/config.py.
 
     python benchmarks/tables.py            # rewrite the tables in place (and --plots: their curves)
     python benchmarks/tables.py --check    # exit 1, naming each table that differs from its data
@@ -11,21 +12,26 @@ the files is touched. tests/test_tables.py runs ``--check``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import re
 import sys
 from pathlib import Path
 
+from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, validation_rules
 from td3walker.sweep_report import plot_sweep, render, sweep_report
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ROOT / "benchmarks" / "learning-runs"
+SWEEP_RUNS = ROOT / "benchmarks" / "sweep-runs"
 CARDS = ROOT / "td3walker" / "policies"
 TABLE = re.compile(r"(<!-- table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- end of table -->)", re.S)
 
 # each sweep table: (the folder of its runs, its variants, the threshold, the sweep file that trains them)
 SWEEP_TABLES = {
-    "ablation": (RUNS, ["walker", "walker-baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
-                 "benchmarks/sweeps/ablation-gymnasium.toml, 2026-12-13"),
+    "ablation": (SWEEP_RUNS / "ablation", ["walker", "baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
+                 "`td3walker sweep benchmarks/sweeps/ablation.toml`, 2026-12-18"),
+    "ablation-gymnasium": (RUNS, ["walker", "walker-baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
+                           "benchmarks/sweeps/ablation-gymnasium.toml, 2026-12-13"),
     "v3-presets": (RUNS, ["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
                    "benchmarks/sweeps/v3-candidates-300k.toml and fast-screens-50k.toml"),
     "lunar": (RUNS, ["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
@@ -128,6 +134,54 @@ def summary_table() -> str:
     return "\n".join(lines) + "\n"
 
 
+TYPE_RULES = {"bool": "true or false", "str": "a string"}  # what _coerce accepts, for keys with no range
+FINITE = "a finite number"  # validate()'s rule for every float, said only where no other rule is
+
+
+def _cell(text: str) -> str:
+    """Text safe inside a Markdown table cell."""
+    return text.replace("|", "\\|")
+
+
+def _literal(value) -> str:
+    """A default as it is written in a TOML file."""
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
+    if isinstance(value, str):
+        return f'`"{value}"`'
+    if isinstance(value, int):
+        return f"`{value:_}`" if abs(value) >= 10_000 else f"`{value}`"
+    return f"`{value!r}`"
+
+
+def config_reference() -> str:
+    """docs/config.md's tables, from td3walker/config.py: a table per section of TD3Config, every key with
+    its type, default, value in the default preset, the rules validate() applies and its DESCRIPTIONS line."""
+    defaults, preset, rules = TD3Config(), TD3Config.preset(DEFAULT_PRESET), validation_rules()
+    parts = []
+    for section in dataclasses.fields(TD3Config):
+        table, preset_table = getattr(defaults, section.name), getattr(preset, section.name)
+        parts += [f"## `[{section.name}]`", "",
+                  f"| key | type | default | `{DEFAULT_PRESET}` | allowed | what it does |",
+                  "|---|---|---|---|---|---|"]
+        for field in dataclasses.fields(table):
+            key = f"{section.name}.{field.name}"
+            type_name = field.type if isinstance(field.type, str) else field.type.__name__
+            own = [rule for rule in rules.get(key, []) if rule != FINITE] or rules.get(key, [])
+            allowed = "; ".join(own) or TYPE_RULES.get(type_name, "any")
+            default, in_preset = getattr(table, field.name), getattr(preset_table, field.name)
+            shown = _literal(in_preset) if in_preset != default else "same"
+            parts.append(f"| `{key}` | {type_name} | {_literal(default)} | {shown} | {_cell(allowed)} "
+                         f"| {_cell(DESCRIPTIONS[key])} |")
+        parts.append("")
+    parts += ["## Removed keys", "",
+              "Switches measured no better and removed ([What we tried](tried.md)): a file that sets one to "
+              "its old value still loads, any other value is refused.", "", "| key | the only value accepted |",
+              "|---|---|"]
+    parts += [f"| `{key}` | {_literal(value)} |" for key, value in REMOVED_KEYS.items()]
+    return "\n".join(parts) + "\n"
+
+
 def sweep_reports() -> dict[str, tuple]:
     """Each sweep table's (variant rows, run rows), read once for its table and its plot."""
     return {name: sweep_report(runs, threshold, variants) for name, (runs, variants, threshold, _) in SWEEP_TABLES.items()}
@@ -145,7 +199,7 @@ def sweep_table(name: str, report: tuple) -> str:
 def tables(reports: dict[str, tuple] | None = None) -> dict[str, str]:
     reports = reports or sweep_reports()
     return {"results": results_table(), "results-site": results_table(links=False), "results-short": summary_table(),
-            "presets": presets_table(),
+            "presets": presets_table(), "config-reference": config_reference(),
             **{name: sweep_table(name, report) for name, report in reports.items()}}
 
 
@@ -174,7 +228,7 @@ def main() -> int:
     parser.add_argument("--check", action="store_true", help="only say which tables differ from their data")
     parser.add_argument("--plots", action="store_true", help="also redraw each sweep table's curves (docs/*.png)")
     args = parser.parse_args()
-    files = [ROOT / "README.md", ROOT / "docs" / "benchmarks.md", ROOT / "docs" / "index.md", ROOT / "docs" / "guide.md"]
+    files = [ROOT / "README.md", *(ROOT / "docs" / f"{page}.md" for page in ("benchmarks", "index", "guide", "config"))]
     reports = sweep_reports()
     built = tables(reports)
     if args.check:

@@ -47,9 +47,9 @@ def python_examples() -> list:
     return params
 
 
-def load_hook():
-    """docs/hooks/config_reference.py, the mkdocs hook that writes the config reference."""
-    spec = importlib.util.spec_from_file_location("config_reference", ROOT / "docs" / "hooks" / "config_reference.py")
+def load_tables():
+    """benchmarks/tables.py, which writes the config reference into docs/config.md."""
+    spec = importlib.util.spec_from_file_location("tables", ROOT / "benchmarks" / "tables.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -62,18 +62,11 @@ def config_keys() -> list[str]:
 
 
 def test_config_reference_lists_every_key_with_its_description():
-    reference = load_hook().render()
+    reference = load_tables().config_reference()
     rows = {line.split("|")[1].strip(" `"): line for line in reference.splitlines() if line.startswith("| `")}
     for key in config_keys():
         assert key in rows, f"{key} missing from the config reference"
         assert DESCRIPTIONS[key] in rows[key].replace("\\|", "|")
-
-
-def test_config_reference_replaces_its_marker_only():
-    hook = load_hook()
-    page = f"# Config reference\n\n{hook.MARKER}\n"
-    assert hook.MARKER not in hook.on_page_markdown(page, None, None, None)
-    assert hook.on_page_markdown("# Other\n", None, None, None) == "# Other\n"
 
 
 def test_every_function_the_api_page_documents_is_exported_by_the_package():
