@@ -57,9 +57,11 @@ SHIPPED = [
 PRESETS = [
     ("walker", "the three improvements, width 120", "first evaluation >= 300 after a median of 70k env steps (5 seeds)"),
     ("walker-fast", "target rate 0.05, noise decayed over 60k steps, the actor's moving average as its policy",
-     "all 10 seeds >= 300 by 120k env steps, median 50k"),
+     "seeds 0-9 (trained 150k+): all >= 300 by 120k env steps, median 50k; seeds 10-19 (trained 60k): 5 of "
+     "10 by 60k"),
     ("walker-plus", "discount 0.97, weight average of the policies from 230k",
-     "the shipped v3 recipe (seed 3 on 2026-12-15's code: 336.4; today: 311.8, 6% falls)"),
+     "the shipped v3 recipe: seed 3 gave the shipped 336.4 (2026-12-15); trained again on 2026-12-18's code "
+     "(a new Box2D world at each reset, so no older run repeats): 311.8 with 6% falls; one seed is one draw"),
     ("walker-baseline", "none: plain TD3", "no seed of 3 reached 300 in 300k steps"),
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
     ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
@@ -67,7 +69,8 @@ PRESETS = [
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-200k average"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
-     "Pendulum-v1 above -400 in 8k env steps (a test)"),
+     "Pendulum-v1 above -400 in 8k env steps at width 64, learning from 1k, batches of 128, rates 1e-3 "
+     "(a test); as it is, 1M env steps after 25k random ones, as the reference's MuJoCo runs"),
 ]
 
 

@@ -139,7 +139,8 @@ def _add_demo(sub) -> None:
 
 def _add_plot(sub) -> None:
     plot = sub.add_parser("plot", help="plot learning curves of runs",
-                          description="Training return per episode with its moving average and the evaluations.")
+                          description="Each training episode's return (on the true reward), its moving average "
+                          "and the evaluations.")
     plot.add_argument("runs", nargs="+", metavar="RUN_DIR")
     plot.add_argument("--out", default="learning-curve.png", metavar="FILE.png", help="default: learning-curve.png")
     plot.add_argument("--x", choices=["episode", "env_steps"], default="episode", help="x axis (default: episode)")
