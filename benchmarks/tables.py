@@ -31,9 +31,11 @@ SWEEP_TABLES = {
     "ablation": (SWEEP_RUNS / "ablation", ["walker", "baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
                  "`td3walker sweep benchmarks/sweeps/ablation.toml`, 2026-12-18"),
     "ablation-gymnasium": (RUNS, ["walker", "walker-baseline", "fall-only", "terminal-only", "noise-only"], 300.0,
-                           "benchmarks/sweeps/ablation-gymnasium.toml, 2026-12-13"),
+                           "`benchmarks/learning.py`, 2026-12-13 (retired; the sweep file: "
+                           "benchmarks/sweeps/ablation-gymnasium.toml)"),
     "v3-presets": (RUNS, ["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
-                   "benchmarks/sweeps/v3-candidates-300k.toml and fast-screens-50k.toml"),
+                   "`benchmarks/learning.py` (retired; its variants are now the sweep files "
+                   "benchmarks/sweeps/v3-candidates-300k.toml, fast-screens-50k.toml and fast-screens-60k.toml)"),
     "lunar": (RUNS, ["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
               "benchmarks/sweeps/lunar.toml"),
     "hardcore": (RUNS, ["hardcore", "hardcore-plus", "hardcore-plus-b128"], 300.0,

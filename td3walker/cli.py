@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from td3walker.errors import TD3WalkerError
+from td3walker.errors import TD3WalkerError, install_extra
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -163,7 +163,7 @@ def _add_average(sub) -> None:
 def _add_export(sub) -> None:
     export = sub.add_parser("export", help="write a policy as an ONNX model",
                             description="Write the policy's actor as an ONNX model: input 'obs' (n, obs_dim) "
-                            "float32, output 'action' (n, act_dim) within the action bounds (needs td3walker[onnx]).")
+                            "float32, output 'action' (n, act_dim) within the action bounds (needs the onnx extra).")
     export.add_argument("policy", metavar="POLICY", help="policy file, run directory, or an env id (its shipped policy)")
     export.add_argument("--onnx", required=True, metavar="FILE.onnx", help="the model file to write")
 
@@ -481,7 +481,7 @@ def cmd_tune(args) -> int:
         from td3walker.tune import CONFIRM, render_trials, run_tune
     except ImportError as exc:
         raise TD3WalkerError(f"td3walker tune runs on Ray Tune and Optuna ({exc.name} is not installed): "
-                             f"pip install 'td3walker[sweep]'") from None
+                             f"{install_extra('sweep')}") from None
     out = Path(args.out or Path("runs") / "tune" / spec.name)
     outcome = run_tune(spec, out, args.address, args.jobs)
     print(render_trials(outcome, spec))
@@ -521,7 +521,7 @@ def cmd_sweep_report(args) -> int:
 def cmd_presets(args) -> int:
     from td3walker.config import DEFAULT_PRESET, AlgorithmConfig, TD3Config, preset_names
 
-    print(f"{'preset':<18}{'env':<28}{'width':>6}  improvements")
+    print(f"{'preset':<18}{'env':<28}{'width':>6}{'steps':>11}  on top of TD3")
     for name in preset_names():
         c = TD3Config.preset(name)
         tricks = []
@@ -540,13 +540,18 @@ def cmd_presets(args) -> int:
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}{over}")
         if c.algorithm.critic_layer_norm:
             tricks.append("layer-normed critics")
+        if c.algorithm.batch_size != AlgorithmConfig.batch_size:
+            tricks.append(f"batches of {c.algorithm.batch_size}")
+        if c.algorithm.updates_per_step != AlgorithmConfig.updates_per_step:
+            tricks.append(f"{c.algorithm.updates_per_step:g} updates per env step")
         if c.training.average_from:
             tricks.append(f"weight average of the policies from {c.training.average_from:,} steps")
         if c.training.policy_ema_steps:
             tricks.append(f"moving average of the actor over {c.training.policy_ema_steps:,} steps")
         shown = f"{name} *" if name == DEFAULT_PRESET else name
-        print(f"{shown:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}  {', '.join(tricks) or 'none (plain TD3)'}")
-    print("* the default (`td3walker train` with no --preset)")
+        print(f"{shown:<18}{c.env.id:<28}{c.algorithm.hidden_width:>6}{c.training.total_steps:>11,}  "
+              f"{', '.join(tricks) or 'none (plain TD3)'}")
+    print("* the default (`td3walker train` with no --preset); every value: td3walker/presets/NAME.toml")
     return 0
 
 

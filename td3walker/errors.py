@@ -8,6 +8,11 @@ ARG = "\x00arg\x00"  # the argument the error is about, named as the caller gave
 ARG_RESUME = "\x00resume\x00"  # the argument that continues a run: resume() in Python, --resume on the command line
 
 
+def install_extra(extra: str) -> str:
+    """How to add an optional extra, as README installs td3walker: from its clone."""
+    return f"pip install -e '.[{extra}]' in td3walker's folder"
+
+
 class TD3WalkerError(Exception):
     """Base class: bad input from the user, never a bug in td3walker."""
 

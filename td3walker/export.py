@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from td3walker.errors import ARG, TD3WalkerError
+from td3walker.errors import ARG, TD3WalkerError, install_extra
 from td3walker.files import write_atomic
 from td3walker.policy import Policy
 
@@ -26,7 +26,7 @@ def onnx_model(policy: Policy):
         import onnx
         from onnx import TensorProto, helper, numpy_helper
     except ImportError:
-        raise TD3WalkerError("exporting to ONNX needs onnx: pip install 'td3walker[onnx]'") from None
+        raise TD3WalkerError(f"exporting to ONNX needs onnx: {install_extra('onnx')}") from None
     scale = (policy.action_high - policy.action_low) / 2
     offset = (policy.action_high + policy.action_low) / 2
     constants = {"scale": scale, "offset": offset, "low": policy.action_low, "high": policy.action_high}

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from td3walker import checkpoint
 from td3walker.config import TD3Config
-from td3walker.errors import ARG, TD3WalkerError
+from td3walker.errors import ARG, TD3WalkerError, install_extra
 from td3walker.rundir import CONFIG_NAME, LOCK_NAME
 from td3walker.sweep_file import SWEEP_COPY, Sweep, SweepRun
 
@@ -216,8 +216,7 @@ def start_ray(address: str | None, jobs: int | None):
     try:
         import ray
     except ImportError:
-        raise TD3WalkerError("td3walker sweep runs on Ray, which is not installed: pip install 'td3walker[sweep]'") \
-            from None
+        raise TD3WalkerError(f"td3walker sweep runs on Ray, which is not installed: {install_extra('sweep')}") from None
     options = dict(include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
     try:
         if address is None:  # this machine: a CPU per run

@@ -43,13 +43,13 @@ class VariantRow:
     runs: int
     trained: tuple[int, int]  # the fewest and most env steps its runs trained
     solved: int
-    median_steps: float | None  # over all runs, an unsolved one counting as later than any
+    median_steps: float | None  # over all runs, an unsolved one counting as later than any (None: most unsolved)
     steps_range: tuple[int, int] | None  # over the solved runs
-    median_episodes: float | None
-    median_seconds: float | None
+    median_episodes: float | None  # the same rule as median_steps
+    median_seconds: float | None  # the same rule as median_steps
     median_best: float | None
     median_final: float | None
-    median_later_share: float | None
+    median_later_share: float | None  # over the solved runs
 
 
 def sweep_runs(folder: Path, variants: list[str] | None = None) -> list[tuple[str, int, Path]]:
@@ -104,15 +104,21 @@ def _median(values) -> float | None:
     return statistics.median(values) if values else None
 
 
+def _median_to_solve(values: list) -> float | None:
+    """The median over all runs of a cost to solve, a run that never solved counting as more than any."""
+    median = statistics.median(math.inf if v is None else v for v in values)
+    return None if math.isinf(median) else median
+
+
 def variant_row(variant: str, rows: list[RunRow]) -> VariantRow:
     solved = [r for r in rows if r.env_steps is not None]
     steps = [r.env_steps for r in solved]
-    median_all = statistics.median(steps + [math.inf] * (len(rows) - len(solved)))
     trained = [r.trained for r in rows]
-    return VariantRow(variant, len(rows), (min(trained), max(trained)), len(solved), None if math.isinf(median_all) else median_all,
-                      (min(steps), max(steps)) if steps else None, _median(r.episodes for r in solved),
-                      _median(r.wall_seconds for r in solved), _median(r.best for r in rows),
-                      _median(r.final for r in rows), _median(r.later_share for r in solved))
+    return VariantRow(variant, len(rows), (min(trained), max(trained)), len(solved),
+                      _median_to_solve([r.env_steps for r in rows]), (min(steps), max(steps)) if steps else None,
+                      _median_to_solve([r.episodes for r in rows]), _median_to_solve([r.wall_seconds for r in rows]),
+                      _median(r.best for r in rows), _median(r.final for r in rows),
+                      _median(r.later_share for r in solved))
 
 
 def sweep_report(folder: str | Path, threshold: float | None = None,

@@ -66,6 +66,8 @@ def test_presets_lists_each(capsys):
     fast = next(l for l in out.splitlines() if l.startswith("walker-fast "))
     assert "target rate 0.05" in fast and "over the 60,000 steps after learning starts" in fast
     assert "moving average of the actor over 1,280 steps" in fast
+    plus = next(l for l in out.splitlines() if l.startswith("hardcore-plus "))
+    assert "batches of 128" in plus and " 2,650,000 " in plus  # its batch and its budget
     marked = [l.split()[0] for l in out.splitlines() if l.split() and l.split()[1:2] == ["*"]]
     assert marked == ["walker"] and "* the default" in out  # the preset `td3walker train` takes
     assert "LunarLanderContinuous-v3" in next(l for l in out.splitlines() if l.startswith("lunar "))

@@ -17,7 +17,7 @@ from safetensors.numpy import load_file
 from td3walker.config import ConfigError
 from td3walker.sweep import check_kept, trained_steps
 from td3walker.sweep_file import parse_sweep
-from td3walker.sweep_report import render, sweep_report
+from td3walker.sweep_report import RunRow, render, sweep_report, variant_row
 
 ROOT = Path(__file__).resolve().parent.parent
 # 2 variants x 2 seeds of Pendulum; the variants differ outside the compiled learner (exploration
@@ -267,6 +267,19 @@ def test_the_report_reads_the_committed_runs():
     assert variants[0].solved == sum(r.env_steps is not None for r in runs if r.variant == "lunar")
     with pytest.raises(Exception, match="no runs of variant 'nope'"):
         sweep_report(folder, variants=["nope"])
+
+
+def test_a_variants_medians_to_solve_count_an_unsolved_run_as_never():
+    def run(steps, episodes, seconds):
+        return RunRow("v", 0, Path("v-seed0"), 300.0, 100, steps, episodes, seconds, 1.0 if steps else None,
+                      310.0, 300.0, 100, [])
+
+    two_of_three = variant_row("v", [run(40, 4, 10.0), run(60, 9, 20.0), run(None, None, None)])
+    assert (two_of_three.median_steps, two_of_three.median_episodes, two_of_three.median_seconds) == (60, 9, 20.0)
+    assert two_of_three.steps_range == (40, 60) and two_of_three.solved == 2
+    one_of_three = variant_row("v", [run(40, 4, 10.0), run(None, None, None), run(None, None, None)])
+    assert (one_of_three.median_steps, one_of_three.median_episodes, one_of_three.median_seconds) == (None,) * 3
+    assert one_of_three.steps_range == (40, 40) and one_of_three.median_later_share == 1.0
 
 
 @pytest.mark.slow

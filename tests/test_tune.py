@@ -141,9 +141,10 @@ def test_without_ray_td3walker_imports_and_tune_and_sweep_say_what_to_install(tm
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert out.stdout.split() == ["2", "2"], out.stdout + out.stderr
     assert out.stderr.splitlines() == [
-        "td3walker: error: td3walker tune runs on Ray Tune and Optuna (ray is not installed): pip install "
-        "'td3walker[sweep]'",
-        "td3walker: error: td3walker sweep runs on Ray, which is not installed: pip install 'td3walker[sweep]'"]
+        "td3walker: error: td3walker tune runs on Ray Tune and Optuna (ray is not installed): pip install -e "
+        "'.[sweep]' in td3walker's folder",
+        "td3walker: error: td3walker sweep runs on Ray, which is not installed: pip install -e '.[sweep]' in "
+        "td3walker's folder"]
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
