@@ -25,16 +25,37 @@ def walker_run(tmp_path_factory):
     return run_dir
 
 
+def tensorboard_scalars(folder) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of the event files in ``folder``, by tag: TFRecord framing (length, its CRC, the event,
+    its CRC) around the Event proto that tensorboardX ships."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    scalars: dict[str, list[tuple[int, float]]] = {}
+    for path in sorted(folder.glob("events.out.tfevents.*")):
+        data, at = path.read_bytes(), 0
+        while at < len(data):
+            (length,) = struct.unpack("<Q", data[at:at + 8])
+            event = event_pb2.Event.FromString(data[at + 12:at + 12 + length])
+            at += 12 + length + 4
+            for value in event.summary.value:
+                scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
+    return scalars
+
+
 @pytest.mark.slow
 def test_train_smoke_writes_every_file(walker_run):
     for name in RUN_FILES:
         assert (walker_run / name).is_file(), name
-    assert any((walker_run / "tb").glob("events.out.tfevents.*"))
+    scalars = tensorboard_scalars(walker_run / "tb")
     episodes = read_csv(walker_run / "episodes.csv")
+    assert scalars["episode/return"] == [(int(r["env_steps"]), pytest.approx(r["return"], abs=1e-3)) for r in episodes]
+    evals = read_csv(walker_run / "evaluations.csv")
+    assert scalars["eval/mean"] == [(int(r["env_steps"]), pytest.approx(r["mean"], abs=1e-3)) for r in evals]
     assert episodes and episodes[-1]["env_steps"] <= 3000
     assert set(episodes[0]) >= {"episode", "env_steps", "return", "length", "fell", "reached_goal", "sigma",
                                 "wall_seconds"}
-    evals = read_csv(walker_run / "evaluations.csv")
     assert evals[-1]["env_steps"] == 3000  # final evaluation
     snapshots = sorted((walker_run / "eval-policies").glob("step-*.safetensors"), key=lambda p: int(p.stem[5:]))
     assert [p.name for p in snapshots] == [f"step-{int(row['env_steps'])}.safetensors" for row in evals]
@@ -47,11 +68,14 @@ def test_evaluate_reads_the_run(walker_run, capsys):
     assert main(["evaluate", str(walker_run), "--episodes", "2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["episodes"] == 2 and result["env_id"] == "BipedalWalker-v3"
+    assert result["policy"] == str(walker_run / "best.safetensors")  # the run directory: its best policy
+    expected = td3walker.evaluate(walker_run / "best.safetensors", episodes=2, seed=0)
     for key in ("mean", "std", "min", "max", "fall_rate", "goal_rate", "mean_length"):
-        assert key in result
-    assert main(["evaluate", str(walker_run / "policy.safetensors"), "--episodes", "1"]) == 0
+        assert result[key] == pytest.approx(getattr(expected, key)), key
+    assert main(["evaluate", str(walker_run / "policy.safetensors"), "--episodes", "1", "--seed", "4"]) == 0
     out = capsys.readouterr().out
-    assert "mean" in out and "falls" in out
+    final = td3walker.evaluate(walker_run / "policy.safetensors", episodes=1, seed=4)
+    assert "1 episodes (seeds 4..4)" in out and f"mean {final.mean:.1f}" in out and f"falls {final.fall_rate:.0%}" in out
 
 
 def test_presets_lists_each(capsys):
@@ -165,6 +189,9 @@ def test_ctrl_c_saves_and_exits_130(tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline and (not episodes.exists() or len(episodes.read_text().splitlines()) < 12):
         time.sleep(0.2)  # wait until learning is under way (past 500 steps)
+    if time.time() >= deadline:
+        proc.kill()
+        pytest.fail("the run wrote no 11 episodes in 120 s")
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

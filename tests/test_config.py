@@ -116,9 +116,14 @@ def test_unknown_preset():
         TD3Config.preset("walkr")
 
 
-def test_config_is_frozen():
-    with pytest.raises(Exception):
-        TD3Config().algorithm.tau = 0.1
+def test_config_is_frozen_and_override_returns_a_new_one():
+    import dataclasses
+
+    config = TD3Config()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.algorithm.tau = 0.1
+    changed = config.override("algorithm.tau", 0.1)
+    assert changed.algorithm.tau == 0.1 and config.algorithm.tau == 0.005
 
 
 @pytest.mark.parametrize("key, default, other", [

@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
 
-from td3walker.config import NoiseConfig
+from td3walker.collect import Collector
+from td3walker.config import NoiseConfig, TD3Config
+from td3walker.counters import Counters
 from td3walker.noise import exploration_sigma
 
 
@@ -31,8 +33,21 @@ def test_exponential_per_episode_to_floor():
     assert exploration_sigma(noise, 10**6, 3) == exploration_sigma(noise, 0, 3)  # steps do not matter
 
 
-def spectrum_slope(x):
-    """Slope of log power against log frequency, over the sequences' rows (numpy's FFT)."""
-    power = (np.abs(np.fft.rfft(x, axis=-1)) ** 2).mean(axis=0)[1:]
-    freqs = np.fft.rfftfreq(x.shape[-1])[1:]
-    return np.polyfit(np.log(freqs), np.log(power), 1)[0]
+def collected_actions(sigma: float, steps: int, actor) -> np.ndarray:
+    """The actions a real Collector takes on Pendulum-v1 (actions in [-2, 2]) once learning has started."""
+    config = TD3Config.preset("td3").override("env.id", "Pendulum-v1").override("noise.sigma", sigma)
+    collector, counters = Collector(config), Counters(env_steps=config.algorithm.learning_starts)
+    collector.reset(seed=0)
+    chunk = config.training.chunk_size
+    return np.concatenate([collector.collect(chunk, actor, counters, lambda row: None).action[:, 0]
+                           for _ in range(steps // chunk)])
+
+
+def test_the_exploration_noise_is_gaussian_in_units_of_the_action_half_range_around_the_actor():
+    actions = collected_actions(0.3, 4000, lambda obs: np.array([0.5], np.float32))
+    assert abs(actions.mean() - 0.5) < 0.04 and abs(actions.std() - 0.3 * 2) < 0.03  # sigma x half-range 2
+    assert abs(((actions - 0.5) ** 4).mean() / actions.var() ** 2 - 3) < 0.3  # a normal's kurtosis
+    exact = collected_actions(0.0, 200, lambda obs: np.array([0.5], np.float32))
+    assert (exact == np.float32(0.5)).all()  # no noise: the actor's own action
+    clipped = collected_actions(0.5, 2000, lambda obs: np.array([1.8], np.float32))
+    assert clipped.max() == 2.0 and clipped.min() >= -2.0 and (clipped == 2.0).mean() > 0.3

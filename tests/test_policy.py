@@ -68,7 +68,7 @@ def test_bad_policy_files(tmp_path):
     good = random_policy(np.random.default_rng(3)).save(tmp_path / "good.safetensors")
     truncated = tmp_path / "truncated.safetensors"
     truncated.write_bytes(good.read_bytes()[:-100])
-    with pytest.raises(PolicyFileError):
+    with pytest.raises(PolicyFileError, match="truncated.safetensors: not a readable safetensors"):
         load_policy(truncated)
     from safetensors.numpy import load_file, save_file
     save_file({"x": np.zeros(3, np.float32)}, str(tmp_path / "other.safetensors"))
@@ -110,6 +110,27 @@ def test_evaluate_reports_true_reward_statistics():
             assert ret < -90  # the true -100 of a fall is in the return, never the training -1
     again = evaluate(policy, "BipedalWalker-v3", episodes=3, seed=11)
     assert again.returns == result.returns  # deterministic given the seeds
+
+
+@pytest.mark.parametrize("which", ["random", "shipped"])
+def test_evaluate_plays_what_a_plain_gymnasium_rollout_plays(which):
+    import gymnasium as gym
+
+    policy = random_policy(np.random.default_rng(5)) if which == "random" else load_policy("BipedalWalker-v3")
+    result = evaluate(policy, "BipedalWalker-v3", episodes=2, seed=11)
+    env = gym.make("BipedalWalker-v3")
+    returns, lengths, fell = [], [], []
+    for i in range(2):  # episode i reset with seed 11 + i, the env's own reward summed
+        obs, _ = env.reset(seed=11 + i)
+        total, length, done = 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total, length, done = total + float(reward), length + 1, terminated or truncated
+        returns.append(total)
+        lengths.append(length)
+        fell.append(env.unwrapped.game_over or env.unwrapped.hull.position[0] < 0)
+    assert result.returns == pytest.approx(returns, abs=1e-9) and list(result.lengths) == lengths
+    assert list(result.fell) == fell and result.fall_rate == (1.0 if which == "random" else 0.0)
 
 
 def write_run_policies(run_dir, rng, steps, hidden=(8, 8)):

@@ -74,6 +74,9 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, policy_ema_s
     deadline = time.time() + 120
     while time.time() < deadline and (not episodes.exists() or len(episodes.read_text().splitlines()) < 6):
         time.sleep(0.05)
+    if time.time() >= deadline:
+        proc.kill()
+        pytest.fail("the run wrote no 5 episodes in 120 s")
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, (out, err)

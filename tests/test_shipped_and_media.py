@@ -17,14 +17,14 @@ def test_shipped_v3_policy_loads_by_env_id_and_walks():
     policy = td3walker.load_policy("BipedalWalker-v3")
     assert policy.env_id == "BipedalWalker-v3" and policy.obs_dim == 24 and policy.act_dim == 4
     result = td3walker.evaluate("BipedalWalker-v3", episodes=1, seed=7)
-    assert result.mean > 200, f"shipped v3 policy scored {result.mean:.1f}"
+    assert result.mean > 300 and result.goal_rate == 1, f"shipped v3 policy scored {result.mean:.1f}"  # its card: min 335.5
 
 
 def test_shipped_hardcore_policy_loads_by_env_id_and_clears_the_course():
     policy = td3walker.load_policy("BipedalWalkerHardcore-v3")
     assert policy.env_id == "BipedalWalkerHardcore-v3" and policy.layers[0]["w"].shape == (24, 256)
     result = td3walker.evaluate("BipedalWalkerHardcore-v3", episodes=1, seed=0)
-    assert result.mean > 0, f"shipped hardcore policy scored {result.mean:.1f}"  # 306.8 and the goal when shipped
+    assert result.mean > 300 and result.goal_rate == 1, f"shipped hardcore policy scored {result.mean:.1f}"
 
 
 def test_shipped_lunar_policy_loads_by_env_id_and_lands(capsys):

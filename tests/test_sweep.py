@@ -269,6 +269,33 @@ def test_the_report_reads_the_committed_runs():
         sweep_report(folder, variants=["nope"])
 
 
+def test_the_report_plot_draws_each_variants_median_over_its_seeds(tmp_path, monkeypatch, capsys):
+    import matplotlib.axes
+    import matplotlib.image
+
+    from td3walker.cli import main
+
+    drawn = []
+    real_plot = matplotlib.axes.Axes.plot
+
+    def spy(self, x, y, *args, **kwargs):
+        drawn.append((kwargs.get("label"), list(x), list(y)))
+        return real_plot(self, x, y, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    folder, out = ROOT / "benchmarks" / "learning-runs", tmp_path / "lunar.png"
+    assert main(["sweep", "report", str(folder), "--variants", "lunar", "--plot", str(out)]) == 0
+    curves = {}  # the evaluations of seeds 0-4, read from their CSVs
+    for seed in range(5):
+        with (folder / f"lunar-seed{seed}" / "evaluations.csv").open() as f:
+            for row in csv.DictReader(f):
+                curves.setdefault(int(row["env_steps"]), []).append(float(row["mean"]))
+    steps = sorted(curves)
+    assert drawn == [("lunar (5 seeds)", steps, [float(np.median(curves[s])) for s in steps])]
+    assert matplotlib.image.imread(out).shape[:2] == (500, 900)  # 9 x 5 inches at 100 dpi
+    assert f"{out}" in capsys.readouterr().out
+
+
 def test_a_variants_medians_to_solve_count_an_unsolved_run_as_never():
     def run(steps, episodes, seconds):
         return RunRow("v", 0, Path("v-seed0"), 300.0, 100, steps, episodes, seconds, 1.0 if steps else None,

@@ -1,5 +1,7 @@
 """The loop: exact update counts, learning on Pendulum, and a walker smoke run."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -43,6 +45,29 @@ def test_learns_pendulum(tmp_path):
     evals = read_csv(tmp_path / "run" / "evaluations.csv")
     assert [row["env_steps"] for row in evals] == [4000, 8000]
     assert not (tmp_path / "run" / "average.safetensors").exists()  # training.average_from is 0
+
+
+def test_best_is_the_evaluated_policy_that_scored_most_not_the_last(tmp_path, monkeypatch):
+    import dataclasses
+
+    import td3walker.evaluator
+
+    scores = iter([-5.0, -1.0, -9.0, -3.0])  # the evaluations at 500, 1000, 1500 and 2000 env steps
+    real = td3walker.evaluator.run_episodes
+
+    def scripted(*args, **kwargs):
+        return dataclasses.replace(real(*args, **kwargs), returns=(next(scores),))
+
+    monkeypatch.setattr(td3walker.evaluator, "run_episodes", scripted)
+    config = pendulum_config(total_steps=2000, eval_every=500, eval_episodes=1)
+    td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
+    assert [row["mean"] for row in read_csv(tmp_path / "run" / "evaluations.csv")] == [-5.0, -1.0, -9.0, -3.0]
+    best = td3walker.load_policy(tmp_path / "run" / "best.safetensors")
+    policies = {step: td3walker.load_policy(tmp_path / "run" / "eval-policies" / f"step-{step}.safetensors")
+                for step in (1000, 2000)}
+    same = {step: all(np.array_equal(x["w"], y["w"]) for x, y in zip(best.layers, p.layers))
+            for step, p in policies.items()}
+    assert same == {1000: True, 2000: False} and best.metadata["eval_score"] == -1.0
 
 
 def test_average_from_keeps_the_weight_average_of_the_later_evaluated_policies(tmp_path):
@@ -99,13 +124,37 @@ def test_policy_ema_steps_evaluates_and_saves_the_moving_average_of_the_explorin
     np.testing.assert_array_equal(td3walker.load_policy(plain.policy_path).layers[0]["w"], online)
 
 
-def test_same_seed_same_run(tmp_path):
+def test_same_seed_same_run_another_seed_another(tmp_path):
+    from safetensors.numpy import load_file
+
     config = pendulum_config(total_steps=1500, eval_every=0)
-    a = td3walker.train(config, tmp_path / "a", tensorboard=False)
-    b = td3walker.train(config, tmp_path / "b", tensorboard=False)
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        td3walker.train(config.override("training.seed", seed), tmp_path / name, tensorboard=False)
+    a, b, c = (load_file(str(tmp_path / name / "checkpoint.safetensors")) for name in "abc")
+    assert a.keys() == b.keys() and all(np.array_equal(a[key], b[key]) for key in a)  # every array, bit for bit
+    episodes = {name: read_csv(tmp_path / name / "episodes.csv") for name in "abc"}
+    assert episodes["a"] == [{**row, "wall_seconds": row2["wall_seconds"]} for row, row2 in
+                             zip(episodes["b"], episodes["a"])]
+    # another seed: other first states, other random actions, other networks
+    assert episodes["c"][0]["return"] != episodes["a"][0]["return"]
+    assert not np.array_equal(a["replay.obs"][:200], c["replay.obs"][:200])
+    assert not np.array_equal(a["replay.action"][:1000], c["replay.action"][:1000])
     obs = np.random.default_rng(0).standard_normal((10, 3)).astype(np.float32)
-    np.testing.assert_array_equal(td3walker.load_policy(a.policy_path)(obs), td3walker.load_policy(b.policy_path)(obs))
-    assert read_csv(tmp_path / "a" / "episodes.csv")[-1]["return"] == read_csv(tmp_path / "b" / "episodes.csv")[-1]["return"]
+    policy_a, policy_c = (td3walker.load_policy(tmp_path / name / "policy.safetensors") for name in "ac")
+    assert not np.array_equal(policy_a(obs), policy_c(obs))
+
+
+def test_a_run_without_a_directory_goes_under_runs_named_by_its_preset_or_task_seed_and_time(tmp_path, monkeypatch):
+    import re
+
+    from td3walker.rundir import default_run_dir
+
+    assert re.fullmatch(r"walker-seed5-\d{8}-\d{6}", default_run_dir(TD3Config.preset("walker").override(
+        "training.seed", 5)).name)
+    monkeypatch.chdir(tmp_path)
+    result = td3walker.train(pendulum_config(total_steps=1200, eval_every=0, seed=3), tensorboard=False)
+    assert result.run_dir.parent == Path("runs") and (tmp_path / result.run_dir / "policy.safetensors").is_file()
+    assert re.fullmatch(r"Pendulum-v1-seed3-\d{8}-\d{6}", result.run_dir.name), result.run_dir.name
 
 
 def test_refuses_to_overwrite_a_run(tmp_path):
