@@ -231,6 +231,25 @@ def test_critic_step_reduces_td_error_on_a_fixed_batch(state, rng):
     assert float(loss_after) < 0.5 * float(loss_before)
 
 
+def test_the_first_steps_are_adams_at_each_networks_own_learning_rate(rng):
+    """Adam's first step moves every parameter with a gradient by its learning rate (m/sqrt(v) = sign(g)):
+    the critics by critic_lr, the actor by actor_lr, each with its own optimiser."""
+    spec = make_spec(actor_lr=3e-4, critic_lr=2e-3, policy_delay=1)
+    fresh = td3.init(spec, jax.random.PRNGKey(7))
+    batch = replay_lib.sample(filled_replay(rng), jax.random.PRNGKey(1), BATCH)
+    eps = td3.smoothing_noise(spec, jax.random.PRNGKey(2), batch.action.shape)
+    after_critic = jax.jit(lambda s: td3.critic_update(spec, s, batch, eps)[0])(fresh)
+    after_actor = jax.jit(lambda s: td3.actor_and_target_update(spec, s, batch)[0])(after_critic)
+    for before, after, lr in ((fresh.critic, after_critic.critic, 2e-3), (after_critic.actor, after_actor.actor, 3e-4)):
+        steps = np.concatenate([np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)).ravel()
+                                for a, b in zip(jax.tree.leaves(after), jax.tree.leaves(before))])
+        moved = steps[steps > 0]
+        assert moved.size > 0.9 * steps.size  # nearly every parameter has a gradient
+        np.testing.assert_allclose(moved, lr, rtol=0.02)  # |g| >> Adam's eps: the step is lr to 2%
+    for a, b in zip(jax.tree.leaves(after_critic.actor), jax.tree.leaves(fresh.actor)):
+        np.testing.assert_array_equal(a, b)  # a critic update leaves the actor
+
+
 def test_run_updates_counts_exactly(state, rng):
     spec = make_spec(policy_delay=2)
     replay = filled_replay(rng)
