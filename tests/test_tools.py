@@ -79,6 +79,33 @@ def test_outcomes_tell_the_obstacles_apart():
     assert sum(k == "pit" for k, _, _ in found) % 2 == 0  # a pit has two walls
 
 
+def test_a_fall_is_put_down_to_the_nearest_obstacle_within_reach_else_open_ground():
+    from types import SimpleNamespace
+
+    from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP
+
+    from td3walker.envs import make_env
+    from td3walker.outcomes import REACH, obstacles, where_it_fell
+
+    env = make_env("BipedalWalkerHardcore-v3")
+    env.reset(seed=12_000_000)
+    course = env.unwrapped
+    found = obstacles(course)
+
+    def at(x):  # the course, with the hull moved to x
+        return SimpleNamespace(terrain=course.terrain, hull=SimpleNamespace(position=(x, 0.0)))
+
+    for kind, x_min, x_max in found:
+        nearest = min(found, key=lambda o: max(o[1] - (x_min - TERRAIN_STEP), (x_min - TERRAIN_STEP) - o[2], 0.0))
+        assert where_it_fell(at(x_min - TERRAIN_STEP)) == nearest[0]  # a step before it
+        assert where_it_fell(at((x_min + x_max) / 2)) == kind  # over it
+    gaps = [(a[2], b[1]) for a, b in zip(sorted(found, key=lambda o: o[1]), sorted(found, key=lambda o: o[1])[1:])]
+    left, right = max(gaps, key=lambda g: g[1] - g[0])
+    assert right - left > 2 * REACH * TERRAIN_STEP  # a stretch of open ground on this course
+    assert where_it_fell(at((left + right) / 2)) == "open ground"
+    assert where_it_fell(at(left + (REACH - 0.5) * TERRAIN_STEP)) != "open ground"  # still within reach
+
+
 def test_by_outcome_refuses_an_env_without_a_course(tmp_path, capsys):
     path = random_policy(np.random.default_rng(4), obs=3, act=1).save(tmp_path / "p.safetensors", env_id="Pendulum-v1")
     assert main(["evaluate", str(path), "--episodes", "1", "--by-outcome"]) == 2
