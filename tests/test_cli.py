@@ -99,9 +99,16 @@ def test_presets_lists_each(capsys):
 
 def test_the_progress_bar_shows_the_latest_evaluation(tmp_path, monkeypatch):
     """It showed the evaluation before last: an evaluation's result is now collected at the first
-    chunk end after it is done."""
-    from td3walker import loop
+    chunk end after it is done. Evaluations are made to finish at once, so the test does not race them."""
+    from td3walker import evaluator, loop
 
+    real_start = evaluator.Evaluator.start
+
+    def start_and_finish(self, policy, counters):
+        real_start(self, policy, counters)
+        self.pending[0].result()  # done before training goes on
+
+    monkeypatch.setattr(evaluator.Evaluator, "start", start_and_finish)
     shown = []
     real = loop.Training.postfix
     monkeypatch.setattr(loop.Training, "postfix", lambda self: shown.append((self.counters.env_steps, real(self)))
@@ -110,11 +117,12 @@ def test_the_progress_bar_shows_the_latest_evaluation(tmp_path, monkeypatch):
         "env": {"id": "Pendulum-v1"}, "algorithm": {"hidden_width": 16, "learning_starts": 300, "batch_size": 32},
         "training": {"total_steps": 3000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 0}})
     td3walker.train(config, tmp_path / "run", tensorboard=False)
-    evaluations = read_csv(tmp_path / "run" / "evaluations.csv")
-    last_shown = shown[-1][1]
-    assert f"eval {evaluations[-2]['mean']:.1f}" in last_shown or f"eval {evaluations[-1]['mean']:.1f}" in last_shown
-    # by the end of the chunks after 2000, the evaluation at 2000 is shown, not the one at 1000
-    assert any(f"eval {evaluations[1]['mean']:.1f}" in text for steps, text in shown if steps > 2000)
+    first, second, _ = (f"eval {row['mean']:.1f}" for row in read_csv(tmp_path / "run" / "evaluations.csv"))
+    assert first != second
+    # from the first chunk end after each evaluation to the next evaluation, the bar shows it
+    assert all(first in text for steps, text in shown if 1000 < steps <= 2000)
+    assert all(second in text for steps, text in shown if 2000 < steps < 3000)
+    assert any(1000 < steps <= 2000 for steps, _ in shown) and any(2000 < steps < 3000 for steps, _ in shown)
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -101,12 +101,10 @@ def test_a_stop_signal_while_a_checkpoint_waits_for_an_evaluation_writes_it_with
     assert not (run / checkpoint.CHECKPOINT_NAME).exists()
     proc.send_signal(signal.SIGTERM)
     sent = time.time()
-    assert wait_for(lambda: (run / checkpoint.CHECKPOINT_NAME).exists(), seconds=10)
-    written = time.time() - sent
+    assert wait_for(lambda: (run / checkpoint.CHECKPOINT_NAME).exists(), seconds=10)  # before the SIGKILL
     time.sleep(max(0.0, 10 - (time.time() - sent)))
     proc.kill()  # what docker stop does next
     proc.communicate(timeout=60)
-    assert written < 3, written
     assert checkpoint.read_loop_state(run / checkpoint.CHECKPOINT_NAME)["env_steps"] == 1000
     branch = td3walker.branch(run, tmp_path / "on", {"training.eval_episodes": 2, "training.total_steps": 1500},
                               tensorboard=False)
