@@ -127,23 +127,32 @@ def write_run(folder, n=30, seed=0):
 
 
 def test_plot_overlays_runs(tmp_path, capsys, monkeypatch):
+    import csv
+
+    import matplotlib.image
     from matplotlib.axes import Axes
 
     write_run(tmp_path / "a")
     write_run(tmp_path / "b", seed=1)
-    out = tmp_path / "curves.png"
-    assert main(["plot", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out), "--window", "5"]) == 0
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 5_000
     drawn, draw = [], Axes.plot
     monkeypatch.setattr(Axes, "plot", lambda self, *args, **kw: drawn.append(args) or draw(self, *args, **kw))
-    plot_runs([tmp_path / "a"], tmp_path / "steps.png", x_axis="env_steps")
-    assert (tmp_path / "steps.png").stat().st_size > 5_000
-    episodes, average, evaluations = drawn[:3]  # each episode, their moving average, the evaluations
-    np.testing.assert_array_equal(episodes[0], np.arange(1, 31) * 100)  # x: the env steps, not the episodes
-    np.testing.assert_array_equal(average[0], episodes[0])
-    np.testing.assert_allclose(average[1], moving_average(episodes[1], 100))
-    np.testing.assert_array_equal(evaluations[0], [1000, 2000])
-    np.testing.assert_array_equal(evaluations[1], [40, 90])
+    out = tmp_path / "curves.png"
+    assert main(["plot", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out), "--window", "5",
+                 "--x", "env_steps", "--title", "two runs"]) == 0
+    assert matplotlib.image.imread(out).shape[:2] == (550, 990)  # 9 x 5 inches at 110 dpi
+    drawn = [args for args in drawn if len(args[0])]  # (the legend's keys are drawn empty)
+    assert len(drawn) == 6  # per run: each episode, their moving average, the evaluations
+    for run, (episodes, average, evaluations) in zip("ab", (drawn[:3], drawn[3:])):
+        with (tmp_path / run / "episodes.csv").open() as f:
+            returns = [float(row["return"]) for row in csv.DictReader(f)]
+        np.testing.assert_array_equal(episodes[0], np.arange(1, 31) * 100)  # x: the env steps, not the episodes
+        np.testing.assert_allclose(episodes[1], returns)
+        np.testing.assert_array_equal(average[0], episodes[0])
+        window_5 = [np.mean(returns[max(0, i - 4):i + 1]) for i in range(len(returns))]  # the last 5, fewer at first
+        np.testing.assert_allclose(average[1], window_5)
+        np.testing.assert_array_equal(evaluations[0], [1000, 2000])
+        np.testing.assert_array_equal(evaluations[1], [40, 90])
+    assert not np.allclose(drawn[1][1], drawn[4][1])  # the two runs' own curves
 
 
 def test_plot_bad_input(tmp_path, capsys):

@@ -264,7 +264,11 @@ def test_the_report_reads_the_committed_runs():
         rows = list(csv.DictReader(f))
     first = next(row for row in rows if float(row["mean"]) >= 200)
     assert by_name["lunar-seed0"].env_steps == int(first["env_steps"])
-    assert variants[0].solved == sum(r.env_steps is not None for r in runs if r.variant == "lunar")
+    def reached(run_dir):  # read from its CSV alone
+        with (run_dir / "evaluations.csv").open() as f:
+            return any(float(row["mean"]) >= 200 for row in csv.DictReader(f))
+
+    assert variants[0].solved == sum(reached(path) for path in folder.glob("lunar-seed*"))
     with pytest.raises(Exception, match="no runs of variant 'nope'"):
         sweep_report(folder, variants=["nope"])
 
