@@ -1,6 +1,7 @@
 """Beyond the walker: LunarLander's failure and success on real episodes, plain TD3 on any Box
 task, `train --env`, and policies exported to ONNX run in onnxruntime."""
 
+import gymnasium
 import numpy as np
 import pytest
 from gymnasium.envs.box2d.lunar_lander import heuristic
@@ -194,7 +195,21 @@ def test_a_mujoco_task_trains_with_plain_td3_and_refuses_a_failure_switch(tmp_pa
     config = TD3Config.from_toml(run / "config.toml")
     assert (config.training.preset, config.env.id) == ("td3", "Hopper-v5")
     lengths = [int(row["length"]) for row in read_csv(run / "episodes.csv")]
-    assert lengths and max(lengths) < 1000  # random and early actions: every episode a fall
+    assert len(lengths) >= 2  # random and early actions: episodes end in falls, long before 600 steps
+    env, plain = make_env("Hopper-v5"), gymnasium.make("Hopper-v5")
+    assert env.spec.max_episode_steps == plain.spec.max_episode_steps == 1000
+    rng = np.random.default_rng(0)
+    env.reset(seed=5)
+    plain.reset(seed=5)
+    for _ in range(1000):  # the same actions: the same ends, as gymnasium's
+        action = rng.uniform(-1, 1, 3).astype(np.float32)
+        _, reward, terminated, truncated, info = env.step(action)
+        _, plain_reward, plain_terminated, plain_truncated, _ = plain.step(action)
+        assert (reward, terminated, truncated) == (plain_reward, plain_terminated, plain_truncated)
+        assert info["true_reward"] == plain_reward
+        if terminated or truncated:
+            break
+    assert terminated  # a fall, within 1,000 random steps
     assert main(["train", "--env", "Hopper-v5", "--set", "env.fall_reward=-1", "--run-dir", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert "not 'Hopper-v5'" in err and len(err.strip().splitlines()) == 1
