@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from td3walker.config import TD3Config
 from td3walker.errors import TD3WalkerError
 from td3walker.logs import is_run_dir, read_run
+from td3walker.reports import solved_score
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
@@ -28,6 +30,12 @@ def run_dirs_to_plot(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
     if not runs:
         raise TD3WalkerError(f"no run directory (one with an episodes.csv) among {', '.join(map(str, paths))}")
     return runs, [p for p in paths if p not in runs]
+
+
+def solved_scores(run_dirs: list[str | Path]) -> list[float]:
+    """The solved scores of the runs' tasks (those with a config.toml and a score that counts as solved)."""
+    ids = {TD3Config.from_toml(Path(d) / "config.toml").env.id for d in run_dirs if (Path(d) / "config.toml").is_file()}
+    return sorted({score for score in map(solved_score, ids) if score is not None})
 
 
 def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | None = None,
@@ -65,7 +73,8 @@ def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | N
             ex = np.array([row["episodes" if x_axis == "episode" else "env_steps"] for row in evals])
             ax.plot(ex, [row["mean"] for row in evals], "o", color=color, markersize=3.5, markeredgecolor="black",
                     markeredgewidth=0.4)
-    ax.axhline(300, color="grey", linestyle="--", linewidth=0.8)
+    for score in solved_scores(run_dirs):  # the task's "solved" line: 300 on the walkers, 200 on the lander
+        ax.axhline(score, color="grey", linestyle="--", linewidth=0.8)
     ax.set_xlabel("training episode" if x_axis == "episode" else "env steps")
     ax.set_ylabel("return (true reward)")
     ax.set_title(title or "td3walker learning curves")

@@ -155,6 +155,20 @@ def test_plot_overlays_runs(tmp_path, capsys, monkeypatch):
     assert not np.allclose(drawn[1][1], drawn[4][1])  # the two runs' own curves
 
 
+def test_plot_draws_the_solved_line_of_the_runs_task(tmp_path, monkeypatch):
+    from matplotlib.axes import Axes
+
+    lines, axhline = [], Axes.axhline
+    monkeypatch.setattr(Axes, "axhline", lambda self, y, *a, **kw: lines.append(y) or axhline(self, y, *a, **kw))
+    for name, preset in (("lander", "lunar"), ("walker", "walker")):
+        write_run(tmp_path / name)
+        (tmp_path / name / "config.toml").write_text(td3walker.TD3Config.preset(preset).to_toml())
+    assert main(["plot", str(tmp_path / "lander"), "--out", str(tmp_path / "a.png")]) == 0
+    assert lines == [200.0]
+    assert main(["plot", str(tmp_path / "lander"), str(tmp_path / "walker"), "--out", str(tmp_path / "b.png")]) == 0
+    assert lines == [200.0, 200.0, 300.0]
+
+
 def test_plot_bad_input(tmp_path, capsys):
     assert main(["plot", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
     assert "not a run directory" in capsys.readouterr().err
