@@ -303,9 +303,10 @@ def _report(result) -> int:
           f"{result.episodes} episodes, {result.updates} updates in {result.wall_seconds:.0f} s; best eval {best}")
     if result.learning_steps_per_second:
         print(f"throughput while learning: {result.learning_steps_per_second:.0f} env steps/s")
-    from td3walker.api import policy_path
+    from td3walker.api import RUN_POLICIES
 
-    chosen = policy_path(result.run_dir).name  # what `td3walker evaluate RUN_DIR` plays
+    # what `td3walker evaluate RUN_DIR` plays
+    chosen = next((name for name in RUN_POLICIES if (result.run_dir / name).is_file()), "none yet")
     print(f"run directory: {result.run_dir}  (policy: {chosen}, checkpoint: checkpoint.safetensors)")
     return EXIT_INTERRUPTED if result.interrupted else 0
 

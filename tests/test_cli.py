@@ -203,7 +203,7 @@ def test_ctrl_c_saves_and_exits_130(tmp_path):
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
-    assert "interrupted" in out and str(run_dir) in out
+    assert "interrupted" in out and f"{run_dir}  (policy: policy.safetensors, checkpoint" in out  # no evaluation: no best
     assert (run_dir / "policy.safetensors").is_file() and (run_dir / "checkpoint.safetensors").is_file()
     from td3walker import load_policy
     policy = load_policy(run_dir / "policy.safetensors")
