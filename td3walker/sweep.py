@@ -272,6 +272,10 @@ def _run_queue(ray, queue: list[SweepRun], states: dict[str, str], out: Path, jo
     jobs = jobs or max(1, int(ray.cluster_resources().get("CPU", 1)))
     task = ray.remote(num_cpus=1, max_retries=RETRIES, max_calls=1)(train_run)
     running: dict = {}  # object ref -> run
+    main_thread = threading.current_thread() is threading.main_thread()
+    # Ctrl-C (or kill -INT) stops the sweep cleanly even where its shell ignores SIGINT, as a
+    # script's background job (`td3walker sweep FILE &`) does; `td3walker train` takes it likewise
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler) if main_thread else None
     try:
         while queue or running:
             while queue and len(running) < jobs:
@@ -285,6 +289,9 @@ def _run_queue(ray, queue: list[SweepRun], states: dict[str, str], out: Path, jo
     except KeyboardInterrupt:
         outcome.interrupted = True
         _stop_running(ray, running, out, outcome, show)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _collect(ray, ref, run: SweepRun, outcome: SweepOutcome, show: Progress) -> None:

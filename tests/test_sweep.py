@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # noise), so every run uses one compiled program
 TINY = """\
 preset = "td3"
-steps = 10_000
+steps = 4000
 seeds = [0, 1]
 threshold = -1400
 
@@ -33,9 +33,9 @@ env.id = "Pendulum-v1"
 "algorithm.learning_starts" = 400
 algorithm.batch_size = 64
 algorithm.hidden_width = 32
-training.eval_every = 2000
+training.eval_every = 800
 training.eval_episodes = 2
-training.checkpoint_every = 1000
+training.checkpoint_every = 400
 
 [variants.plain]
 [variants.noisier]
@@ -62,7 +62,7 @@ def test_runs_are_every_variant_for_every_seed_with_its_budget_and_one_learner_t
     runs = sweep_of().runs()
     assert [r.name for r in runs] == RUN_NAMES
     for run in runs:
-        assert run.config.training.seed == run.seed and run.config.training.total_steps == 10_000
+        assert run.config.training.seed == run.seed and run.config.training.total_steps == 4000
         assert run.config.env.id == "Pendulum-v1" and run.config.algorithm.learning_starts == 400
         assert run.config.training.learner_threads == 1 and run.config.training.preset == "td3"
 
@@ -75,15 +75,15 @@ def test_a_variant_may_name_its_own_preset_and_override_a_shared_setting():
 
 
 @pytest.mark.parametrize("change, named", [
-    (("steps = 10_000", "stepz = 10_000"), "unknown key 'stepz'"),
-    (("steps = 10_000\n", ""), "'steps' is missing"),
+    (("steps = 4000", "stepz = 4000"), "unknown key 'stepz'"),
+    (("steps = 4000\n", ""), "'steps' is missing"),
     (("seeds = [0, 1]", "seeds = [0, 0]"), "lists a seed twice"),
     (("seeds = [0, 1]", "seeds = 3"), "'seeds' must be a list"),
     (("seeds = [0, 1]", "seeds = []"), "'seeds' must be a list of seeds"),
-    (("steps = 10_000", "steps = 0"), "'steps' must be an integer >= 1"),
+    (("steps = 4000", "steps = 0"), "'steps' must be an integer >= 1"),
     (("noise.sigma = 0.2", "noise.sigmaa = 0.2"), "[variants.noisier]: unknown key 'noise.sigmaa'"),
     (("noise.sigma = 0.2", "noise.sigma = -1.0"), "'noise.sigma' must be >= 0"),
-    (("training.eval_every = 2000", "training.seed = 3"), "'training.seed' is the sweep's to set"),
+    (("training.eval_every = 800", "training.seed = 3"), "'training.seed' is the sweep's to set"),
     (('preset = "td3"', 'preset = "td4"'), "unknown preset 'td4'"),
     (("threshold = -1400\n", ""), "'threshold' is missing, and Pendulum-v1 has no score"),
     (("[variants.noisier]", '[variants.noisy-0.2]'), 'written quoted: [variants."tau-0.01"]'),
@@ -196,7 +196,7 @@ def wait_for(condition, timeout: float = 600.0, what: str = "") -> None:
 def test_a_sweep_trains_every_run_and_reports_them(finished_sweep):
     out, stdout = finished_sweep
     for name in RUN_NAMES:
-        assert f"started  {name} (new)" in stdout and f"finished {name}: 10,000 env steps" in stdout
+        assert f"started  {name} (new)" in stdout and f"finished {name}: 4,000 env steps" in stdout
         assert (out / name / "policy.safetensors").is_file()
     assert "4 runs trained, 0 failed" in stdout
     assert (out / "sweep.toml").read_text() == TINY
@@ -207,7 +207,7 @@ def test_a_sweep_trains_every_run_and_reports_them(finished_sweep):
         with (out / r.run_dir.name / "evaluations.csv").open() as f:
             means = [float(row["mean"]) for row in csv.DictReader(f)]
         assert r.best == max(means) and r.final == means[-1]
-        assert r.env_steps == (None if max(means) < -1400 else next(2000 * (i + 1) for i, m in enumerate(means)
+        assert r.env_steps == (None if max(means) < -1400 else next(800 * (i + 1) for i, m in enumerate(means)
                                                                    if m >= -1400))
     table = render(variants, runs, markdown=True)
     assert table.count("\n| plain-seed") == 2 and "| noisier | 2 |" in table
@@ -219,15 +219,17 @@ def test_a_sweep_trains_every_run_and_reports_them(finished_sweep):
 def test_a_sweep_interrupted_and_run_again_finishes_the_same_runs(finished_sweep, tmp_path):
     (tmp_path / "tiny.toml").write_text(TINY)
     out = tmp_path / "interrupted"
+    # started with SIGINT ignored, as a script's background job (`td3walker sweep FILE &`) starts it
     driver = subprocess.Popen(sweep_command(tmp_path / "tiny.toml", out), stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
+                              stderr=subprocess.STDOUT, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     wait_for(lambda: (out / RUN_NAMES[0] / "checkpoint.safetensors").exists(), what="a first checkpoint")
     driver.send_signal(signal.SIGINT)  # Ctrl-C
     stdout, _ = driver.communicate(timeout=600)
     assert driver.returncode == 130, stdout
     assert "stopping: 2 runs save their checkpoints" in stdout
     assert "resumed by the next sweep" in stdout
-    stopped = [name for name in RUN_NAMES if 0 < (trained_steps(out / name) or 0) < 10_000]
+    stopped = [name for name in RUN_NAMES if 0 < (trained_steps(out / name) or 0) < 4000]
     assert stopped, "no run was stopped mid-way"
     again = subprocess.run(sweep_command(tmp_path / "tiny.toml", out), capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stdout + again.stderr
@@ -321,6 +323,6 @@ def test_a_run_that_fails_is_named_and_the_others_finish(tmp_path):
     out = subprocess.run(sweep_command(tmp_path / "tiny.toml", tmp_path / "out"), capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 1, out.stdout + out.stderr
-    assert "finished plain-seed0: 10,000 env steps" in out.stdout and "1 runs trained, 1 failed" in out.stdout
+    assert "finished plain-seed0: 4,000 env steps" in out.stdout and "1 runs trained, 1 failed" in out.stdout
     (line,) = [line for line in out.stderr.splitlines() if line.startswith("td3walker:")]
     assert line.startswith("td3walker: nowhere-seed0 failed: ") and "NoSuchTask-v0" in line
