@@ -64,7 +64,8 @@ PRESETS = [
     ("walker-plus", "discount 0.97, weight average of the policies from 230k",
      "the shipped v3 recipe: seed 3 gave the shipped 336.4 (2026-12-15); trained again on 2026-12-18's code "
      "(a new Box2D world at each reset, so no older run repeats): 311.8 with 6% falls; one seed is one draw"),
-    ("walker-baseline", "none: plain TD3", "no seed of 3 reached 300 in 300k steps"),
+    ("walker-baseline", "none: plain TD3", "no seed reached 300 in 300k env steps: 3 of it, 5 of the paper's baseline "
+     "(it with a time-out terminal too)"),
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
     ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
      "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; other seeds not yet measured"),
