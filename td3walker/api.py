@@ -74,6 +74,11 @@ def shipped_policy_path(env_id: str) -> Path:
 RUN_POLICIES = (AVERAGE_NAME, BEST_NAME, POLICY_NAME)
 
 
+def run_policy(run_dir: Path) -> Path | None:
+    """The policy file ``run_dir`` stands for (RUN_POLICIES' first that exists), or None."""
+    return next((run_dir / name for name in RUN_POLICIES if (run_dir / name).is_file()), None)
+
+
 def policy_path(path: str | Path) -> Path:
     """A policy file itself, a run directory's policy (its ``average.safetensors`` if training kept
     one, else its best, else its final one), or, given an env id such as ``BipedalWalker-v3``, the
@@ -82,10 +87,10 @@ def policy_path(path: str | Path) -> Path:
         return shipped_policy_path(str(path))
     path = Path(path)
     if path.is_dir():
-        for name in RUN_POLICIES:
-            if (path / name).is_file():
-                return path / name
-        raise PolicyFileError(f"run directory {path} holds no {' or '.join(RUN_POLICIES)}")
+        found = run_policy(path)
+        if found is None:
+            raise PolicyFileError(f"run directory {path} holds no {' or '.join(RUN_POLICIES)}")
+        return found
     if not path.exists():
         raise PolicyFileError(f"policy not found: {path} (give a .safetensors policy file, a run directory "
                               f"or an env id with a shipped policy: {', '.join(SHIPPED_POLICIES)})")

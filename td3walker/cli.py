@@ -303,11 +303,11 @@ def _report(result) -> int:
           f"{result.episodes} episodes, {result.updates} updates in {result.wall_seconds:.0f} s; best eval {best}")
     if result.learning_steps_per_second:
         print(f"throughput while learning: {result.learning_steps_per_second:.0f} env steps/s")
-    from td3walker.api import RUN_POLICIES
+    from td3walker.api import run_policy
 
-    # what `td3walker evaluate RUN_DIR` plays
-    chosen = next((name for name in RUN_POLICIES if (result.run_dir / name).is_file()), "none yet")
-    print(f"run directory: {result.run_dir}  (policy: {chosen}, checkpoint: checkpoint.safetensors)")
+    chosen = run_policy(result.run_dir)  # what `td3walker evaluate RUN_DIR` plays
+    print(f"run directory: {result.run_dir}  (policy: {chosen.name if chosen else 'none yet'}, "
+          f"checkpoint: checkpoint.safetensors)")
     return EXIT_INTERRUPTED if result.interrupted else 0
 
 

@@ -332,8 +332,8 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
         done = loop["env_steps"]
         if config.training.time_spent(loop["wall_seconds"]):
             raise TD3WalkerError(f"{run_dir} has trained for its time limit (training.time_limit = "
-                                 f"{config.training.time_limit} s on its "
-                                 f"clock): branch it into a new directory with a higher one (`td3walker train "
+                                 f"{config.training.time_limit} s on its clock): branch it into a new directory "
+                                 f"with a higher one (`td3walker train "
                                  f"--resume {run_dir} --run-dir NEW_DIR --time-limit DURATION`)")
         if total_steps is None and done >= config.training.total_steps:
             raise TD3WalkerError(f"{run_dir} has already trained its {done} env steps: raise its budget with "

@@ -8,7 +8,7 @@ before its fence; ``<!-- test-setup: COMMAND -->`` there runs COMMAND first in t
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
+import importlib
 import os
 import re
 import shlex
@@ -20,6 +20,8 @@ from pathlib import Path
 import pytest
 
 from td3walker.config import DESCRIPTIONS, TD3Config
+
+from test_tables import load_tables  # benchmarks/tables.py, which writes docs/config.md's reference
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
@@ -45,14 +47,6 @@ def python_examples() -> list:
             marks = [pytest.mark.skip(reason="marked no-test")] if any(m[1] == "no-test" for m in notes) else []
             params.append(pytest.param(name, "\n".join(lines[i + 1:end]) + "\n", setup, id=name, marks=marks))
     return params
-
-
-def load_tables():
-    """benchmarks/tables.py, which writes the config reference into docs/config.md."""
-    spec = importlib.util.spec_from_file_location("tables", ROOT / "benchmarks" / "tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def config_keys() -> list[str]:

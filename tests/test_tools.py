@@ -99,7 +99,8 @@ def test_a_fall_is_put_down_to_the_nearest_obstacle_within_reach_else_open_groun
         nearest = min(found, key=lambda o: max(o[1] - (x_min - TERRAIN_STEP), (x_min - TERRAIN_STEP) - o[2], 0.0))
         assert where_it_fell(at(x_min - TERRAIN_STEP)) == nearest[0]  # a step before it
         assert where_it_fell(at((x_min + x_max) / 2)) == kind  # over it
-    gaps = [(a[2], b[1]) for a, b in zip(sorted(found, key=lambda o: o[1]), sorted(found, key=lambda o: o[1])[1:])]
+    along = sorted(found, key=lambda o: o[1])
+    gaps = [(a[2], b[1]) for a, b in zip(along, along[1:])]
     left, right = max(gaps, key=lambda g: g[1] - g[0])
     assert right - left > 2 * REACH * TERRAIN_STEP  # a stretch of open ground on this course
     assert where_it_fell(at((left + right) / 2)) == "open ground"
