@@ -26,6 +26,7 @@ class Evaluator:
         self.run_dir, self.clock = run_dir, clock
         self.config = run_dir.config
         self.last: EvalResult | None = None
+        self.last_at: int | None = None  # the env steps it was taken at
         # the evaluation in flight: (its future, the policy, env steps, episodes)
         self.pending: tuple[Future, Policy, int, int] | None = None
 
@@ -74,7 +75,7 @@ class Evaluator:
             return
         self.pending = None
         result, wall_seconds = future.result()
-        self.last = result
+        self.last, self.last_at = result, env_steps
         self.run_dir.logger.evaluation({"env_steps": env_steps, "episodes": episodes, "mean": result.mean,
                                         "std": result.std, "min": result.min, "max": result.max,
                                         "fall_rate": result.fall_rate, "goal_rate": result.goal_rate,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -194,6 +195,21 @@ class Throughput:
         return (env_steps - steps) / seconds if seconds > 0 else None
 
 
+class EvaluationLines:
+    """Progress where no terminal redraws a bar (a log file, a pipe): a line per evaluation."""
+
+    def __init__(self, total_steps: int) -> None:
+        self.total_steps = total_steps
+        self.shown: int | None = None  # the env steps of the evaluation last shown
+
+    def show(self, run: Training) -> None:
+        at = run.evaluator.last_at
+        if at is not None and at != self.shown:
+            self.shown = at
+            print(f"env steps {at:,} of {self.total_steps:,}: eval {run.evaluator.last.mean:.1f}, best "
+                  f"{run.counters.best_eval:.1f}  ({run.clock() / 60:.1f} min)", file=sys.stderr, flush=True)
+
+
 def crossed(every: int, before: int, now: int) -> bool:
     """Whether the steps from ``before`` to ``now`` passed a multiple of ``every`` (0: never)."""
     return bool(every) and now // every > before // every
@@ -212,7 +228,8 @@ def run_loop(training: Training, progress: bool = False) -> RunResult:
 
     run, t, counters = training, training.config.training, training.counters
     speed = Throughput()
-    bar = tqdm(total=t.total_steps, initial=counters.env_steps, unit="step", disable=not progress,
+    lines = EvaluationLines(t.total_steps) if progress and not sys.stderr.isatty() else None
+    bar = tqdm(total=t.total_steps, initial=counters.env_steps, unit="step", disable=not progress or lines is not None,
                dynamic_ncols=True, smoothing=0.05)
     with run.stop as stop:
         try:
@@ -240,10 +257,14 @@ def run_loop(training: Training, progress: bool = False) -> RunResult:
                     speed.paused += time.perf_counter() - paused
                 bar.update(n)
                 bar.set_postfix_str(run.postfix(), refresh=False)
+                if lines:
+                    lines.show(run)
             interrupted = stop.signal is not None
             timed_out = not interrupted and counters.env_steps < t.total_steps
             steps_per_second = speed.steps_per_second(counters.env_steps, run.learner)
             wind_down(run, interrupted)
+            if lines:
+                lines.show(run)
         except TrainingDiverged:  # the learner is NaN: keep the last checkpoint and policies as they are
             stop.saving = True
             run.evaluator.pending = None

@@ -157,6 +157,7 @@ class Progress:
     def __init__(self, total: int, done: int, show: bool):
         from tqdm import tqdm
 
+        show = show and sys.stderr.isatty()  # in a log file, the lines alone: a bar redrawn there piles up
         self.bar = tqdm(total=total, initial=done, unit="run", disable=not show, dynamic_ncols=True)
         self.show = show
         self._seen: dict[str, int] = {}  # a running run's env steps at the last reading

@@ -125,6 +125,20 @@ def test_the_progress_bar_shows_the_latest_evaluation(tmp_path, monkeypatch):
     assert any(1000 < steps <= 2000 for steps, _ in shown) and any(2000 < steps < 3000 for steps, _ in shown)
 
 
+def test_without_a_terminal_progress_is_a_line_per_evaluation(tmp_path, capsys):
+    """In a log file a redrawn bar piles up on one line: there, a line per evaluation instead."""
+    config = td3walker.TD3Config.from_dict({
+        "env": {"id": "Pendulum-v1"}, "algorithm": {"hidden_width": 16, "learning_starts": 300, "batch_size": 32},
+        "training": {"total_steps": 2500, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 0}})
+    td3walker.train(config, tmp_path / "run", progress=True, tensorboard=False)
+    err = capsys.readouterr().err
+    assert "\r" not in err and "step/s" not in err
+    rows = read_csv(tmp_path / "run" / "evaluations.csv")
+    lines = [l for l in err.splitlines() if l.startswith("env steps ")]
+    assert [l.split(":")[0] for l in lines] == [f"env steps {int(r['env_steps']):,} of 2,500" for r in rows]
+    assert [f"eval {r['mean']:.1f}," in l for r, l in zip(rows, lines)] == [True] * 3
+
+
 @pytest.mark.parametrize("argv, message", [
     (["train", "--preset", "nope"], "unknown preset 'nope'"),
     (["train", "--set", "algorithm.nope=1"], "unknown key 'algorithm.nope'"),
