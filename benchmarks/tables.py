@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import re
 import sys
 from pathlib import Path
 
 from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, validation_rules
-from td3walker.sweep_report import plot_sweep, render, sweep_report
+from td3walker.logs import read_run
+from td3walker.reports import default_thresholds, milestones
+from td3walker.sweep_report import plot_sweep, render, sweep_report, sweep_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ROOT / "benchmarks" / "learning-runs"
@@ -38,10 +41,19 @@ SWEEP_TABLES = {
                    "benchmarks/sweeps/v3-candidates-300k.toml, fast-screens-50k.toml and fast-screens-60k.toml)"),
     "lunar": (RUNS, ["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
               "benchmarks/sweeps/lunar.toml"),
+    "walker-fast-seeds": (SWEEP_RUNS / "walker-fast-seeds", ["fast-ln-b128-utd3-fall-10"], 300.0,
+                          "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18"),
     "hardcore": (RUNS, ["hardcore", "hardcore-plus", "hardcore-plus-b128"], 300.0,
                  "`td3walker train --preset NAME --seed S` (hardcore-plus: the preset at batch 256, as it was before 2026-12-18; "
                  "hardcore-plus-b128: at 128, as it is since)"),
 }
+# each seeds table, a row per run of a sweep: (its runs, the sweep command); a run's 100 fresh episodes are
+# its `td3walker evaluate RUN --episodes 100 --seed S --by-outcome --json` kept as RUN/evaluation.json
+SEED_TABLES = {
+    "walker-fast-seeds-runs": (SWEEP_RUNS / "walker-fast-seeds",
+                          "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18"),
+}
+FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
 # (the recipe in a word where the card's command sets more than its preset: the card has it whole)
 SHIPPED = [
@@ -188,6 +200,31 @@ def config_reference() -> str:
     return "\n".join(parts) + "\n"
 
 
+def _rate(row: dict) -> str:
+    return f" ({row['fall_rate']:.0%} falls)" if "fall_rate" in row else ""
+
+
+def seeds_table(folder: Path, source: str) -> str:
+    """A row per run: its final evaluation, its output on 100 fresh episodes, the env steps and wall
+    time to its first evaluation at each of the task's thresholds, and how well it held the highest."""
+    rows, thresholds = [], None
+    for _, seed, run_dir in sweep_runs(folder):
+        episodes, evals = read_run(run_dir)
+        thresholds = thresholds or default_thresholds(TD3Config.from_toml(run_dir / "config.toml").env.id)
+        found = milestones(evals, thresholds, episodes)
+        fresh_file = run_dir / FRESH
+        fresh = json.loads(fresh_file.read_text()) if fresh_file.is_file() else None
+        last = evals[-1]
+        rows.append([str(seed), f"{int(last['env_steps']):,}", f"{last['mean']:.1f}{_rate(last)}",
+                     "-" if fresh is None else f"{fresh['mean']:.1f} +- {fresh['std']:.1f}{_rate(fresh)}"]
+                    + ["never" if m.env_steps is None else f"{m.env_steps:,} ({m.wall_seconds:.0f} s)" for m in found]
+                    + ["-" if found[-1].later_share is None else f"{found[-1].later_share:.0%}"])
+    header = (["seed", "env steps trained", "final evaluation", "100 fresh episodes"]
+              + [f"first >= {x:g} (wall time)" for x in thresholds] + [f"later >= {thresholds[-1]:g}"])
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + f"\n\nRuns: {source}; each run's 100 fresh episodes: {FRESH} in its folder.\n"
+
+
 def sweep_reports() -> dict[str, tuple]:
     """Each sweep table's (variant rows, run rows), read once for its table and its plot."""
     return {name: sweep_report(runs, threshold, variants) for name, (runs, variants, threshold, _) in SWEEP_TABLES.items()}
@@ -206,7 +243,8 @@ def tables(reports: dict[str, tuple] | None = None) -> dict[str, str]:
     reports = reports or sweep_reports()
     return {"results": results_table(), "results-site": results_table(links=False), "results-short": summary_table(),
             "presets": presets_table(), "config-reference": config_reference(),
-            **{name: sweep_table(name, report) for name, report in reports.items()}}
+            **{name: sweep_table(name, report) for name, report in reports.items()},
+            **{name: seeds_table(folder, source) for name, (folder, source) in SEED_TABLES.items()}}
 
 
 def rebuilt(text: str, built: dict[str, str], where: str) -> str:
