@@ -70,9 +70,10 @@ SHIPPED = [
 # the measurement behind it in docs/benchmarks.md or the lab notes; the env is read from the preset
 PRESETS = [
     ("walker", "the three improvements, width 120", "first evaluation >= 300 after a median of 70k env steps (5 seeds)"),
-    ("walker-fast", "target rate 0.05, noise decayed over 60k steps, the actor's moving average as its policy",
-     "seeds 0-9 (trained 150k+): all >= 300 by 120k env steps, median 50k; seeds 10-19 (trained 60k): 5 of "
-     "10 by 60k"),
+    ("walker-fast", "target rate 0.05, noise decayed over 60k steps, the actor's moving average as its policy; "
+     "layer-normed critics, 3 updates per env step on batches of 128, a fall at -10",
+     "seeds 20-29 (new, to 300k): all >= 300 by 60k env steps, median 40k; a median 100% of later "
+     "evaluations >= 300; 100 fresh episodes: 326.4-335.6, no fall"),
     ("walker-plus", "discount 0.97, weight average of the policies from 230k",
      "the shipped v3 recipe: seed 3 gave the shipped 336.4 (2026-12-15); trained again on 2026-12-18's code "
      "(a new Box2D world at each reset, so no older run repeats): 311.8 with 6% falls; one seed is one draw"),

@@ -90,6 +90,7 @@ def test_presets_lists_each(capsys):
     fast = next(l for l in out.splitlines() if l.startswith("walker-fast "))
     assert "target rate 0.05" in fast and "over the 60,000 steps after learning starts" in fast
     assert "moving average of the actor over 1,280 steps" in fast
+    assert "layer-normed critics, batches of 128, 3 updates per env step" in fast and "fall reward -10," in fast
     plus = next(l for l in out.splitlines() if l.startswith("hardcore-plus "))
     assert "batches of 128" in plus and " 2,650,000 " in plus  # its batch and its budget
     marked = [l.split()[0] for l in out.splitlines() if l.split() and l.split()[1:2] == ["*"]]

@@ -1,4 +1,5 @@
 import dataclasses
+from pathlib import Path
 
 import pytest
 
@@ -29,11 +30,26 @@ def test_presets_exist_and_differ_as_documented():
     assert v3_plus.algorithm.gamma == 0.97 and v3_plus.training.average_from == 230_000
     as_walker = v3_plus.override("algorithm.gamma", 0.99).override("training.average_from", 0)
     assert as_walker.override("training.preset", "walker") == walker
-    fast = TD3Config.preset("walker-fast")  # `walker` with faster targets, a shorter noise decay, an averaged actor
+    fast = TD3Config.preset("walker-fast")  # `walker` with faster targets, a shorter noise decay, an averaged actor,
+    # layer-normed critics updated 3 times per env step on batches of 128, a fall at -10
     assert fast.algorithm.tau == 0.05 and fast.noise.decay_steps == 60_000 and fast.training.policy_ema_steps == 1280
-    as_walker = fast.override("algorithm.tau", 0.005).override("noise.decay_steps", 150_000).override(
-        "training.policy_ema_steps", 0)
+    assert fast.algorithm.critic_layer_norm and fast.algorithm.batch_size == 128
+    assert fast.algorithm.updates_per_step == 3.0 and fast.env.fall_reward == -10.0
+    as_walker = fast
+    for key, value in (("algorithm.tau", 0.005), ("noise.decay_steps", 150_000), ("training.policy_ema_steps", 0),
+                       ("algorithm.critic_layer_norm", False), ("algorithm.batch_size", 256),
+                       ("algorithm.updates_per_step", 1.0), ("env.fall_reward", -1.0)):
+        as_walker = as_walker.override(key, value)
     assert as_walker.override("training.preset", "walker") == walker
+
+
+def test_walker_fast_is_the_recipe_its_ten_seeds_measured():
+    """The preset trains what benchmarks/sweep-runs/walker-fast-seeds measured, but for the seed."""
+    runs = sorted((Path(__file__).parent.parent / "benchmarks" / "sweep-runs" / "walker-fast-seeds").glob("*-seed*"))
+    assert len(runs) == 10
+    for run in runs:
+        measured = TD3Config.from_toml(run / "config.toml")
+        assert TD3Config.preset("walker-fast").override("training.seed", measured.training.seed) == measured
 
 
 def test_toml_round_trip(tmp_path):
