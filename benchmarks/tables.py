@@ -51,7 +51,7 @@ SWEEP_TABLES = {
 # its `td3walker evaluate RUN --episodes 100 --seed S --by-outcome --json` kept as RUN/evaluation.json
 SEED_TABLES = {
     "walker-fast-seeds-runs": (SWEEP_RUNS / "walker-fast-seeds",
-                          "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18"),
+                               "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
