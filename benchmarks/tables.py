@@ -20,7 +20,7 @@ from pathlib import Path
 
 from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, validation_rules
 from td3walker.logs import read_run
-from td3walker.reports import default_thresholds, milestones
+from td3walker.reports import default_thresholds, milestones, table
 from td3walker.sweep_report import plot_sweep, render, sweep_report, sweep_runs
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -222,8 +222,8 @@ def seeds_table(folder: Path, source: str) -> str:
                     + ["-" if found[-1].later_share is None else f"{found[-1].later_share:.0%}"])
     header = (["seed", "env steps trained", "final evaluation", "100 fresh episodes"]
               + [f"first >= {x:g} (wall time)" for x in thresholds] + [f"later >= {thresholds[-1]:g}"])
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines) + f"\n\nRuns: {source}; each run's 100 fresh episodes: {FRESH} in its folder.\n"
+    return ("\n".join(table(header, rows, markdown=True))
+            + f"\n\nRuns: {source}; each run's 100 fresh episodes: {FRESH} in its folder.\n")
 
 
 def sweep_reports() -> dict[str, tuple]:
