@@ -71,6 +71,9 @@ class AlgorithmConfig:
     # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
+    # Not in the paper: every this many env steps, new networks and optimisers in place of the
+    # learned ones, the replay buffer kept (the resets of SR-SAC and BRO, D'Oro et al. 2023). 0: never.
+    reset_every: int = 0
 
 
 @dataclass(frozen=True)
@@ -229,6 +232,8 @@ DESCRIPTIONS = {
     "algorithm.learning_starts": "env steps of uniformly random actions before the first update",
     "algorithm.updates_per_step": "critic updates per env step once learning starts (may be fractional)",
     "algorithm.critic_layer_norm": "a layer norm (no learned scale or shift) before each ReLU of the critics; not in the paper",
+    "algorithm.reset_every": "> 0: every this many env steps the actor, the critics, their targets and optimisers start "
+                             "again from a new initialisation, the replay buffer kept; 0: never; not in the paper",
     "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
     "noise.sigma": "sigma of the Gaussian exploration noise at the start, in units of the action half-range",
     "noise.sigma_final": "the sigma a decaying schedule ends at (unused by constant)",
@@ -342,6 +347,7 @@ def validate(config: TD3Config, check=_check) -> None:
     check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
     check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
     check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
+    check(alg.reset_every >= 0, "algorithm.reset_every", ">= 0 (0: never)", alg.reset_every)
     check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
@@ -360,6 +366,8 @@ def validate(config: TD3Config, check=_check) -> None:
     check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
           "0 when training.eval_every is 0 (it averages the evaluated policies; set "
           "training.average_from = 0 too)", tr.average_from)
+    check(tr.average_from == 0 or alg.reset_every == 0, "training.average_from",
+          "0 with algorithm.reset_every (a weight average over a reset mixes unrelated networks)", tr.average_from)
     check(tr.policy_ema_steps >= 0, "training.policy_ema_steps", ">= 0 (0: the online actor)", tr.policy_ema_steps)
     check(tr.snapshot_every >= 0, "training.snapshot_every", ">= 0 (0: no snapshots)", tr.snapshot_every)
     check(tr.learner_threads >= 0, "training.learner_threads", ">= 0 (0: one per core, JAX's choice)", tr.learner_threads)

@@ -31,6 +31,12 @@ def updates_due(config: TD3Config, env_steps: int) -> int:
     return math.floor(max(0, env_steps - a.learning_starts) * a.updates_per_step + 1e-9)
 
 
+def resets_due(config: TD3Config, before: int, after: int) -> bool:
+    """Whether a chunk from env step ``before`` to ``after`` crosses a multiple of ``reset_every``."""
+    every = config.algorithm.reset_every
+    return every > 0 and after // every > before // every
+
+
 def ema_update(average: Layers, layers: Layers, steps: int, horizon: int) -> Layers:
     """The moving average of the actor's weights after ``steps`` more env steps: it keeps
     exp(-steps / horizon) of itself and takes the rest from ``layers`` (new arrays: the old
@@ -75,6 +81,8 @@ class Learner:
     def learn(self, chunk: replay_lib.Batch, n_new: int, counters) -> int:
         """Store ``n_new`` transitions of ``chunk`` and dispatch the update groups now due;
         returns the critic updates dispatched."""
+        if resets_due(self.config, counters.env_steps - n_new, counters.env_steps) and counters.updates_dispatched:
+            self.state = td3.reset(self.spec, self.state)
         groups = (updates_due(self.config, counters.env_steps) - counters.updates_dispatched) // self.spec.policy_delay
         n_updates = groups * self.spec.policy_delay
         if not 0 <= n_updates <= self.max_updates:  # cannot happen: see max_updates

@@ -94,6 +94,12 @@ def init(spec: TD3Spec, key: jax.Array) -> LearnerState:
                         critic_tx.init(critic), key, jnp.int32(0), jnp.int32(0))
 
 
+def reset(spec: TD3Spec, state: LearnerState) -> LearnerState:
+    """New networks, targets and optimisers, drawn from the state's own key; the update counts kept."""
+    key, init_key = jax.random.split(state.key)
+    return init(spec, init_key)._replace(key=key, updates=state.updates, actor_updates=state.actor_updates)
+
+
 # -- the equations --------------------------------------------------------------------
 
 def smoothing_noise(spec: TD3Spec, key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
