@@ -47,11 +47,14 @@ SWEEP_TABLES = {
                  "`td3walker train --preset NAME --seed S` (hardcore-plus: the preset at batch 256, as it was before 2026-12-18; "
                  "hardcore-plus-b128: at 128, as it is since)"),
 }
-# each seeds table, a row per run of a sweep: (its runs, the sweep command); a run's 100 fresh episodes are
-# its `td3walker evaluate RUN --episodes 100 --seed S --by-outcome --json` kept as RUN/evaluation.json
+# each seeds table, a row per run of a sweep: (its runs, the sweep command, and a folder of the same seeds
+# trained again alone on the machine to their first evaluation at the highest threshold, or None); a run's
+# 100 fresh episodes are its `td3walker evaluate RUN --episodes 100 --seed S --by-outcome --json` kept as
+# RUN/evaluation.json
 SEED_TABLES = {
     "walker-fast-seeds-runs": (SWEEP_RUNS / "walker-fast-seeds",
-                               "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18"),
+                               "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18",
+                               SWEEP_RUNS / "walker-fast-alone"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
@@ -205,10 +208,12 @@ def _rate(row: dict) -> str:
     return f" ({row['fall_rate']:.0%} falls)" if "fall_rate" in row else ""
 
 
-def seeds_table(folder: Path, source: str) -> str:
+def seeds_table(folder: Path, source: str, alone: Path | None = None) -> str:
     """A row per run: its final evaluation, its output on 100 fresh episodes, the env steps and wall
-    time to its first evaluation at each of the task's thresholds, and how well it held the highest."""
+    time to its first evaluation at each of the task's thresholds, and how well it held the highest;
+    with ``alone``, the wall time to the highest of the same seed's run there, trained alone."""
     rows, thresholds = [], None
+    alone_runs = {seed: run_dir for _, seed, run_dir in sweep_runs(alone)} if alone and alone.is_dir() else {}
     for _, seed, run_dir in sweep_runs(folder):
         episodes, evals = read_run(run_dir)
         thresholds = thresholds or default_thresholds(TD3Config.from_toml(run_dir / "config.toml").env.id)
@@ -219,11 +224,23 @@ def seeds_table(folder: Path, source: str) -> str:
         rows.append([str(seed), f"{int(last['env_steps']):,}", f"{last['mean']:.1f}{_rate(last)}",
                      "-" if fresh is None else f"{fresh['mean']:.1f} +- {fresh['std']:.1f}{_rate(fresh)}"]
                     + ["never" if m.env_steps is None else f"{m.env_steps:,} ({m.wall_seconds:.0f} s)" for m in found]
-                    + ["-" if found[-1].later_share is None else f"{found[-1].later_share:.0%}"])
+                    + ["-" if found[-1].later_share is None else f"{found[-1].later_share:.0%}"]
+                    + ([_alone_time(alone_runs.get(seed), thresholds[-1])] if alone_runs else []))
     header = (["seed", "env steps trained", "final evaluation", "100 fresh episodes"]
-              + [f"first >= {x:g} (wall time)" for x in thresholds] + [f"later >= {thresholds[-1]:g}"])
+              + [f"first >= {x:g} (wall time)" for x in thresholds] + [f"later >= {thresholds[-1]:g}"]
+              + ([f"first >= {thresholds[-1]:g} alone (wall time)"] if alone_runs else []))
+    alone_source = (f"; alone: the same seeds again to their first >= {thresholds[-1]:g}, one at a time with "
+                    f"nothing beside them, in {alone.relative_to(ROOT)}") if alone_runs else ""
     return ("\n".join(table(header, rows, markdown=True))
-            + f"\n\nRuns: {source}; each run's 100 fresh episodes: {FRESH} in its folder.\n")
+            + f"\n\nRuns: {source}; each run's 100 fresh episodes: {FRESH} in its folder{alone_source}.\n")
+
+
+def _alone_time(run_dir: Path | None, threshold: float) -> str:
+    if run_dir is None:
+        return "-"
+    episodes, evals = read_run(run_dir)
+    found = milestones(evals, [threshold], episodes)[0]
+    return "never" if found.env_steps is None else f"{found.wall_seconds:.0f} s"
 
 
 def sweep_reports() -> dict[str, tuple]:
@@ -245,7 +262,7 @@ def tables(reports: dict[str, tuple] | None = None) -> dict[str, str]:
     return {"results": results_table(), "results-site": results_table(links=False), "results-short": summary_table(),
             "presets": presets_table(), "config-reference": config_reference(),
             **{name: sweep_table(name, report) for name, report in reports.items()},
-            **{name: seeds_table(folder, source) for name, (folder, source) in SEED_TABLES.items()}}
+            **{name: seeds_table(*entry) for name, entry in SEED_TABLES.items()}}
 
 
 def rebuilt(text: str, built: dict[str, str], where: str) -> str:
