@@ -71,6 +71,9 @@ class AlgorithmConfig:
     # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
+    # Not in the paper: SimBa's critics (Lee et al., 2024): residual blocks with learned layer norms,
+    # hidden_depth of them at hidden_width (4x inside), on observations through running statistics.
+    simba_critics: bool = False
     # Not in the paper: every this many env steps, new networks and optimisers in place of the
     # learned ones, the replay buffer kept (the resets of SR-SAC and BRO, D'Oro et al. 2023). 0: never.
     reset_every: int = 0
@@ -232,6 +235,9 @@ DESCRIPTIONS = {
     "algorithm.learning_starts": "env steps of uniformly random actions before the first update",
     "algorithm.updates_per_step": "critic updates per env step once learning starts (may be fractional)",
     "algorithm.critic_layer_norm": "a layer norm (no learned scale or shift) before each ReLU of the critics; not in the paper",
+    "algorithm.simba_critics": "SimBa's critics: hidden_depth residual blocks (x + W2 relu(W1 LN(x)), 4x as wide inside) "
+                               "between a linear embedding and a layer norm, on the observations through their running "
+                               "mean and variance; not in the paper",
     "algorithm.reset_every": "> 0: every this many env steps the actor, the critics, their targets and optimisers start "
                              "again from a new initialisation, the replay buffer kept; 0: never; not in the paper",
     "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
@@ -347,6 +353,8 @@ def validate(config: TD3Config, check=_check) -> None:
     check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
     check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
     check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
+    check(not (alg.simba_critics and alg.critic_layer_norm), "algorithm.critic_layer_norm",
+          "false with algorithm.simba_critics (SimBa's blocks have layer norms of their own)", alg.critic_layer_norm)
     check(alg.reset_every >= 0, "algorithm.reset_every", ">= 0 (0: never)", alg.reset_every)
     check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)

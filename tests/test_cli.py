@@ -157,6 +157,8 @@ def test_without_a_terminal_progress_is_a_line_per_evaluation(tmp_path, capsys):
      "'training.average_from' must be 0 when training.eval_every is 0"),
     (["train", "--preset", "hardcore-plus", "--set", "algorithm.reset_every=100000"],
      "'training.average_from' must be 0 with algorithm.reset_every"),
+    (["train", "--preset", "walker-fast", "--set", "algorithm.simba_critics=true"],
+     "'algorithm.critic_layer_norm' must be false with algorithm.simba_critics"),
     (["train", "--set", "algorithm.reset_every=-1"], "'algorithm.reset_every' must be >= 0"),
     (["train", "--seed", "x"], "--seed: expected an integer >= 0"),
     (["train", "--set", "training.policy_ema_steps=-1"], "'training.policy_ema_steps' must be >= 0"),
