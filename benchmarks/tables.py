@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, validation_rules
+from td3walker.errors import TD3WalkerError
 from td3walker.logs import read_run
 from td3walker.reports import default_thresholds, milestones, table
 from td3walker.sweep_report import plot_sweep, render, sweep_report, sweep_runs
@@ -213,7 +214,7 @@ def seeds_table(folder: Path, source: str, alone: Path | None = None) -> str:
     time to its first evaluation at each of the task's thresholds, and how well it held the highest;
     with ``alone``, the wall time to the highest of the same seed's run there, trained alone."""
     rows, thresholds = [], None
-    alone_runs = {seed: run_dir for _, seed, run_dir in sweep_runs(alone)} if alone and alone.is_dir() else {}
+    alone_runs = {seed: run_dir for _, seed, run_dir in sweep_runs(alone)} if alone and _has_runs(alone) else {}
     for _, seed, run_dir in sweep_runs(folder):
         episodes, evals = read_run(run_dir)
         thresholds = thresholds or default_thresholds(TD3Config.from_toml(run_dir / "config.toml").env.id)
@@ -233,6 +234,13 @@ def seeds_table(folder: Path, source: str, alone: Path | None = None) -> str:
                     f"nothing beside them, in {alone.relative_to(ROOT)}") if alone_runs else ""
     return ("\n".join(table(header, rows, markdown=True))
             + f"\n\nRuns: {source}; each run's 100 fresh episodes: {FRESH} in its folder{alone_source}.\n")
+
+
+def _has_runs(folder: Path) -> bool:
+    try:
+        return bool(sweep_runs(folder))
+    except TD3WalkerError:  # no folder yet, or none of its runs has logs yet
+        return False
 
 
 def _alone_time(run_dir: Path | None, threshold: float) -> str:

@@ -229,8 +229,9 @@ DESCRIPTIONS = {
     "algorithm.target_noise": "sigma of the target-policy smoothing noise, eq. (1), in units of the action half-range",
     "algorithm.target_noise_clip": "c of eq. (1): the smoothing noise is clipped to [-c, c], same units",
     "algorithm.policy_delay": "critic updates per actor and target update (the delayed policy update)",
-    "algorithm.hidden_width": "units in each hidden layer of the actor and critics (the paper: 120 on v3, 190 on hardcore)",
-    "algorithm.hidden_depth": "hidden layers of the actor and of each critic",
+    "algorithm.hidden_width": "units in each hidden layer of the actor and critics (the paper: 120 on v3, 190 on hardcore; "
+                              "SimBa critics: their blocks' width, 4x inside)",
+    "algorithm.hidden_depth": "hidden layers of the actor and of each critic (SimBa critics: their residual blocks)",
     "algorithm.replay_size": "capacity of the replay buffer, in transitions",
     "algorithm.learning_starts": "env steps of uniformly random actions before the first update",
     "algorithm.updates_per_step": "critic updates per env step once learning starts (may be fractional)",
@@ -239,7 +240,8 @@ DESCRIPTIONS = {
                                "between a linear embedding and a layer norm, on the observations through their running "
                                "mean and variance; not in the paper",
     "algorithm.reset_every": "> 0: every this many env steps the actor, the critics, their targets and optimisers start "
-                             "again from a new initialisation, the replay buffer kept; 0: never; not in the paper",
+                             "again from a new initialisation, the replay buffer kept (the actor's moving average, "
+                             "training.policy_ema_steps, goes on across it); 0: never; not in the paper",
     "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
     "noise.sigma": "sigma of the Gaussian exploration noise at the start, in units of the action half-range",
     "noise.sigma_final": "the sigma a decaying schedule ends at (unused by constant)",

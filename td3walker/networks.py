@@ -75,12 +75,17 @@ def affine_layer_norm(x: jax.Array, norm: dict[str, jax.Array]) -> jax.Array:
 
 def init_simba(key: jax.Array, in_dim: int, width: int, blocks: int) -> dict:
     """SimBa (Lee et al., 2024): a linear embedding to ``width``, ``blocks`` residual blocks, a
-    layer norm and a linear output to one value; each block x + W2 relu(W1 LN(x)), 4x as wide inside."""
-    keys = jax.random.split(key, blocks + 2)
+    layer norm and a linear output to one value; each block x + W2 relu(W1 LN(x)), 4x as wide inside.
+    Initialised as SimBa's code does: orthogonal embedding and output, He-normal blocks, zero biases."""
+    orthogonal, he_normal = jax.nn.initializers.orthogonal(1.0), jax.nn.initializers.he_normal()
+    keys = iter(jax.random.split(key, 2 * blocks + 2))
+    dense = lambda init, n_in, n_out: {"w": init(next(keys), (n_in, n_out), jnp.float32),  # noqa: E731
+                                       "b": jnp.zeros(n_out, jnp.float32)}
     norm = lambda: {"scale": jnp.ones(width, jnp.float32), "shift": jnp.zeros(width, jnp.float32)}  # noqa: E731
-    return {"embed": init_mlp(keys[0], [in_dim, width])[0],
-            "blocks": [{"norm": norm(), "layers": init_mlp(k, [width, 4 * width, width])} for k in keys[1:-1]],
-            "norm": norm(), "out": init_mlp(keys[-1], [width, 1])[0]}
+    return {"embed": dense(orthogonal, in_dim, width),
+            "blocks": [{"norm": norm(), "layers": [dense(he_normal, width, 4 * width), dense(he_normal, 4 * width, width)]}
+                       for _ in range(blocks)],
+            "norm": norm(), "out": dense(orthogonal, width, 1)}
 
 
 def simba(params: dict, x: jax.Array) -> jax.Array:

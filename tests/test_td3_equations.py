@@ -419,3 +419,17 @@ def test_simba_critics_are_two_residual_networks_on_normalised_observations_in_e
     mu = np_actor(to_np(state.actor), obs)  # the actor sees the raw observations
     expected = -np_simba(one, np.concatenate([seen, mu], axis=1)).mean()
     np.testing.assert_allclose(td3.actor_loss(spec, state.actor, state.critic, obs, stats), expected, rtol=1e-4, atol=1e-5)
+
+    # and the updates take the state's statistics: eq. (3)'s loss on a batch, eq. (4)'s on the same
+    state = state._replace(obs_stats=stats)
+    next_obs = rng.standard_normal((BATCH, OBS)).astype(np.float32) * 3
+    batch = replay_lib.Batch(obs, act, reward, next_obs, terminal)
+    eps = (rng.standard_normal((BATCH, ACT)) * 0.2).astype(np.float32)
+    _, loss, _ = td3.critic_update(spec, state, batch, eps)
+    next_act = np.asarray(td3.target_actions(spec, state.actor_target, next_obs, eps))  # from the raw s'
+    next_seen = (next_obs - stored.mean(axis=0)) / np.sqrt(stored.var(axis=0) + 1e-8)
+    y = reward + spec.gamma * (1 - terminal) * np.minimum(
+        *[np_simba(simba_i(state.critic_target, i), np.concatenate([next_seen, next_act], axis=1)) for i in range(2)])
+    np.testing.assert_allclose(loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-4)
+    _, actor_loss_value = td3.actor_and_target_update(spec, state, batch)
+    np.testing.assert_allclose(actor_loss_value, expected, rtol=1e-4, atol=1e-5)

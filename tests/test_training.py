@@ -268,17 +268,22 @@ def test_a_reset_draws_new_networks_and_optimisers_from_the_state_key_and_keeps_
     from td3walker import td3
 
     spec = td3.TD3Spec.from_config(TD3Config().algorithm, 3, 1, [-2.0], [2.0])
-    learned = td3.init(spec, jax.random.PRNGKey(0))._replace(updates=np.int32(7), actor_updates=np.int32(3))
-    learned = learned._replace(actor=jax.tree.map(lambda x: x + 1.0, learned.actor))
+    fresh_state = td3.init(spec, jax.random.PRNGKey(0))
+    moved = lambda tree: jax.tree.map(lambda x: x + 1, tree)  # noqa: E731  as if trained: weights and Adam moments
+    learned = fresh_state._replace(**{field: moved(getattr(fresh_state, field)) for field in
+                                      ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt")},
+                                   updates=np.int32(7), actor_updates=np.int32(3))
     reset = td3.reset(spec, learned)
     key, init_key = jax.random.split(learned.key)
     fresh = td3.init(spec, init_key)
     for field in ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt"):
-        for got, want in zip(jax.tree.leaves(getattr(reset, field)), jax.tree.leaves(getattr(fresh, field))):
-            np.testing.assert_array_equal(got, want)
+        got, want, before = (jax.tree.leaves(getattr(s, field)) for s in (reset, fresh, learned))
+        assert len(got) == len(want) == len(before)
+        for leaf, wanted, old in zip(got, want, before):
+            np.testing.assert_array_equal(leaf, wanted)
+            assert not np.array_equal(leaf, old)
     np.testing.assert_array_equal(reset.key, key)
     assert (int(reset.updates), int(reset.actor_updates)) == (7, 3)
-    assert not np.array_equal(reset.actor[0]["w"], learned.actor[0]["w"])
 
 
 def test_reset_every_resets_at_the_chunk_that_crosses_each_multiple_once_learning_started(tmp_path, monkeypatch):
@@ -289,9 +294,10 @@ def test_reset_every_resets_at_the_chunk_that_crosses_each_multiple_once_learnin
     config = pendulum_config(total_steps=2100, eval_every=0, chunk_size=100)
     config = config.override("algorithm.learning_starts", 600).override("algorithm.reset_every", 500)
     reset_run = td3walker.train(config, tmp_path / "reset", tensorboard=False)
-    # 500 is before learning starts (no update yet: nothing to reset); then the chunks ending at 1000,
-    # 1500 and 2000, before their own updates: after 300, 800 and 1300 (one per env step from 600 to 900, ...)
-    assert resets == [300, 800, 1300]
+    # past 500, learning has not started (no update yet: nothing to reset); past 1000, 1500 and 2000, the
+    # first chunk after each (not the one that ends on it, whose evaluation comes first), after 400, 900
+    # and 1400 updates (one per env step past 600)
+    assert resets == [400, 900, 1400]
     plain_run = td3walker.train(config.override("algorithm.reset_every", 0), tmp_path / "plain", tensorboard=False)
     assert reset_run.updates == plain_run.updates == 1500
     returns = {run: [row["return"] for row in read_csv(tmp_path / run / "episodes.csv")] for run in ("reset", "plain")}
