@@ -15,7 +15,7 @@ The public API:
   policies a run evaluated in that window of env steps.
 - ``compare(policies, env_id=None, episodes=100, seed=0)``: policies on the same episodes,
   each with its paired difference to the first.
-- ``report(run_dir, thresholds=None)``: when a run first reached each score, and how it held.
+- ``report(run_dir, thresholds=None, snapshots=False)``: when a run first reached each score, and how it held.
 - ``export_onnx(policy, path)``: the actor as an ONNX model (the ``onnx`` extra).
 - ``Policy``: ``policy(obs)`` gives float32 actions (computed in float64, rounded once), numpy only.
 """

@@ -239,14 +239,15 @@ DESCRIPTIONS = {
     "algorithm.simba_critics": "SimBa's critics: hidden_depth residual blocks (x + W2 relu(W1 LN(x)), 4x as wide inside) "
                                "between a linear embedding and a layer norm, on the observations through their running "
                                "mean and variance; not in the paper",
-    "algorithm.reset_every": "> 0: every this many env steps the actor, the critics, their targets and optimisers start "
-                             "again from a new initialisation, the replay buffer kept (the actor's moving average, "
+    "algorithm.reset_every": "> 0: in the first chunk past every multiple of this many env steps (once learning has "
+                             "started) the actor, the critics, their targets and optimisers start again from a new "
+                             "initialisation, the replay buffer kept (the actor's moving average, "
                              "training.policy_ema_steps, goes on across it); 0: never; not in the paper",
     "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
     "noise.sigma": "sigma of the Gaussian exploration noise at the start, in units of the action half-range",
     "noise.sigma_final": "the sigma a decaying schedule ends at (unused by constant)",
     "noise.decay_steps": "linear: env steps after learning starts to go from sigma to sigma_final",
-    "noise.decay_rate": "exponential: factor applied to sigma at the end of every episode",
+    "noise.decay_rate": "exponential: factor applied to sigma at the end of every episode ended after learning starts",
     "training.total_steps": "env steps to train",
     "training.time_limit": "seconds on the run's clock (summed over resumes) after which the run ends as at the "
                            "end of its budget, at the first chunk end past it; 0: none",

@@ -15,26 +15,31 @@ def pendulum_spec(**algorithm):
     return td3.TD3Spec.from_config(AlgorithmConfig(**algorithm), 3, 1, (-2.0,), (2.0,))
 
 
-def trained_state(rng, capacity=300, n=200):
-    spec = pendulum_spec(hidden_width=8, batch_size=16)
+def trained_state(rng, capacity=300, n=200, **algorithm):
+    spec = pendulum_spec(hidden_width=8, batch_size=16, **algorithm)
     state = td3.init(spec, jax.random.PRNGKey(0))
     chunk = replay_lib.Batch(rng.standard_normal((n, 3)).astype(np.float32), rng.uniform(-2, 2, (n, 1)).astype(np.float32),
                              rng.standard_normal(n).astype(np.float32), rng.standard_normal((n, 3)).astype(np.float32),
                              np.zeros(n, np.float32))
     replay = replay_lib.add(replay_lib.empty(capacity, 3, 1), chunk, n)
+    if state.obs_stats is not None:
+        state = state._replace(obs_stats=td3.add_to_obs_stats(state.obs_stats, chunk.obs, n))
     state, _ = td3.run_updates(spec, state, replay, 3, 8)
     return spec, state, replay
 
 
-def test_round_trip_restores_every_array(tmp_path):
+@pytest.mark.parametrize("simba_critics", [False, True])
+def test_round_trip_restores_every_array(tmp_path, simba_critics):
     rng = np.random.default_rng(0)
-    spec, state, replay = trained_state(rng)
+    spec, state, replay = trained_state(rng, simba_critics=simba_critics)
     loop = {"env_steps": 200, "numpy_rng": rng.bit_generator.state}
     arrays = {"actions": rng.standard_normal((7, 1)).astype(np.float32)}
     path = checkpoint.save(tmp_path / "c.safetensors", state, replay, loop, arrays)
     template = td3.init(spec, jax.random.PRNGKey(99))
     restored, restored_replay, restored_loop, restored_arrays = checkpoint.load(path, template, 300)
     np.testing.assert_array_equal(restored_arrays["actions"], arrays["actions"])
+    assert len(jax.tree.leaves(state)) == len(jax.tree.leaves(restored)) == len(jax.tree.leaves(template))
+    assert (restored.obs_stats is not None) == simba_critics
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         assert np.asarray(a).dtype == np.asarray(b).dtype

@@ -177,13 +177,18 @@ def test_without_a_terminal_progress_is_a_line_per_evaluation(tmp_path, capsys):
     (["evaluate", "CHECKPOINT"], "is a training checkpoint, not a policy"),
     (["demo", "--env", "CartPole-v1"], "--env CartPole-v1: no shipped policy for it"),
     (["evaluate", "/no/such/policy.safetensors"], "policy not found"),
+    (["evaluate", "POLICY", "--by-outcome", "--video", "TMP/v.mp4"], "--by-outcome and --video: one at a time"),
     (["evaluate", "POLICY", "--env", "Pendulum-v1"], "'Pendulum-v1' has 3 and 1"),
     (["evaluate", "POLICY", "--env", "NoSuchEnv-v0"], "unknown or unusable env id"),
     (["evaluate", "POLICY", "--episodes", "0"], "--episodes: expected a positive integer"),
     (["evaluate", "CORRUPT"], "not a readable safetensors"),
     (["frobnicate"], "invalid choice"),
 ])
-def test_bad_input_is_one_line_and_exit_2(argv, message, walker_run, tmp_path, capsys):
+def test_bad_input_is_one_line_and_exit_2(argv, message, walker_run, tmp_path, capsys, monkeypatch):
+    import td3walker.loop
+
+    # a case whose check broke would train the preset's whole budget: fail at once instead
+    monkeypatch.setattr(td3walker.loop, "run_loop", lambda *args, **kwargs: pytest.fail("it started training"))
     corrupt = tmp_path / "corrupt.safetensors"
     corrupt.write_bytes(b"garbage")
     (tmp_path / "file").write_text("not a folder")

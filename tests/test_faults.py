@@ -64,11 +64,11 @@ def test_a_disk_that_fills_mid_run_stops_it_with_one_line_and_keeps_the_last_che
         saved = checkpoint.read_loop_state(checkpoint.usable(run / checkpoint.CHECKPOINT_NAME))
         assert saved["env_steps"] >= 1000 and saved["env_steps"] % 1000 == 0
         # on the still-full disk a resume fails at once instead of training to the next checkpoint
-        start = time.time()
+        logged = (run / "episodes.csv").read_bytes()
         again = cli("train", "--resume", str(run), "--quiet")
         out, err = again.communicate(timeout=120)
         assert again.returncode == 2 and "MiB free on its disk" in err and len(err.strip().splitlines()) == 1
-        assert time.time() - start < 60
+        assert (run / "episodes.csv").read_bytes() == logged  # not one env step taken
         assert checkpoint.read_loop_state(checkpoint.usable(run / checkpoint.CHECKPOINT_NAME)) == saved
         (disk / "filler").unlink()
         assert td3walker.resume(run, total_steps=saved["env_steps"] + 1000, tensorboard=False).env_steps == \

@@ -1,5 +1,7 @@
 """Equations (1)-(6) against an independent numpy computation on random inputs."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,9 +26,10 @@ def test_spec_takes_every_hyperparameter_from_the_config_by_name():
                                 target_noise_clip=0.4, policy_delay=3, hidden_width=17, hidden_depth=3,
                                 critic_layer_norm=True, simba_critics=True)
     spec = td3.TD3Spec.from_config(algorithm, OBS, ACT, LOW, HIGH)
-    for name in ("gamma", "tau", "actor_lr", "critic_lr", "batch_size", "target_noise", "target_noise_clip",
-                 "policy_delay", "hidden_width", "hidden_depth", "critic_layer_norm", "simba_critics"):
-        assert getattr(spec, name) == getattr(algorithm, name), name
+    names = [f.name for f in dataclasses.fields(td3.TD3Spec)
+             if f.name not in ("obs_dim", "act_dim", "action_low", "action_high")]
+    for name in names:  # each set here to other than its default, so each is seen to come through
+        assert getattr(spec, name) == getattr(algorithm, name) != getattr(AlgorithmConfig(), name), name
     assert (spec.obs_dim, spec.act_dim, spec.action_low, spec.action_high) == (OBS, ACT, tuple(LOW), tuple(HIGH))
 
 
@@ -248,6 +251,13 @@ def test_the_first_steps_are_adams_at_each_networks_own_learning_rate(rng):
         np.testing.assert_allclose(moved, lr, rtol=0.02)  # |g| >> Adam's eps: the step is lr to 2%
     for a, b in zip(jax.tree.leaves(after_critic.actor), jax.tree.leaves(fresh.actor)):
         np.testing.assert_array_equal(a, b)  # a critic update leaves the actor
+    # and each step descends its loss: eq. (3)'s to the same target, eq. (4)'s on the same batch
+    next_action = td3.target_actions(spec, fresh.actor_target, batch.next_obs, eps)
+    y = td3.td_targets(spec, fresh.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
+    assert td3.critic_loss(after_critic.critic, batch.obs, batch.action, y)[0] < \
+        td3.critic_loss(fresh.critic, batch.obs, batch.action, y)[0]
+    assert td3.actor_loss(spec, after_actor.actor, after_critic.critic, batch.obs) < \
+        td3.actor_loss(spec, after_critic.actor, after_critic.critic, batch.obs)
 
 
 def test_run_updates_counts_exactly(state, rng):
@@ -433,3 +443,24 @@ def test_simba_critics_are_two_residual_networks_on_normalised_observations_in_e
     np.testing.assert_allclose(loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-4)
     _, actor_loss_value = td3.actor_and_target_update(spec, state, batch)
     np.testing.assert_allclose(actor_loss_value, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_initialisations_are_the_references():
+    """The MLPs as PyTorch's Linear (uniform in +-1/sqrt(fan_in)), as the reference TD3; SimBa's critics
+    as SimBa's code (orthogonal embedding and output, He-normal blocks, zero biases, unit layer norms)."""
+    for layer in networks.init_mlp(jax.random.PRNGKey(0), [OBS, 64, ACT]):
+        bound = 1 / np.sqrt(layer["w"].shape[0])
+        for leaf in (layer["w"], layer["b"]):
+            assert np.abs(leaf).max() <= bound and np.abs(leaf).max() > 0.9 * bound
+    simba = networks.init_simba(jax.random.PRNGKey(1), OBS + ACT, 64, 2)
+    embed, out = np.asarray(simba["embed"]["w"]), np.asarray(simba["out"]["w"])
+    np.testing.assert_allclose(embed @ embed.T, np.eye(OBS + ACT), atol=1e-5)  # orthonormal rows (8 < 64)
+    np.testing.assert_allclose(out.T @ out, [[1.0]], atol=1e-5)
+    for block in simba["blocks"]:
+        for layer in block["layers"]:
+            w = np.asarray(layer["w"])
+            assert abs(w.std() / np.sqrt(2 / w.shape[0]) - 1) < 0.1  # He normal
+        np.testing.assert_array_equal(block["norm"]["scale"], 1.0)
+        np.testing.assert_array_equal(block["norm"]["shift"], 0.0)
+    for bias in [simba["embed"]["b"], simba["out"]["b"]] + [l["b"] for b in simba["blocks"] for l in b["layers"]]:
+        np.testing.assert_array_equal(bias, 0.0)
