@@ -54,6 +54,13 @@ def test_save_load_round_trip_is_bit_exact(tmp_path):
     loaded = load_policy(path)
     obs = rng.standard_normal((64, 24)).astype(np.float32)
     np.testing.assert_array_equal(loaded(obs), policy(obs))
+    assert len(loaded.layers) == len(policy.layers)
+    for got, saved in zip(loaded.layers, policy.layers):
+        for key in ("w", "b"):
+            np.testing.assert_array_equal(got[key], saved[key])
+            assert got[key].dtype == np.float32
+    for got, saved in ((loaded.action_low, policy.action_low), (loaded.action_high, policy.action_high)):
+        np.testing.assert_array_equal(got, saved)
     assert loaded.metadata["steps_trained"] == 123 and loaded.metadata["eval_score"] == 301.5
     assert loaded.env_id == "BipedalWalker-v3"
 
