@@ -56,6 +56,8 @@ SEED_TABLES = {
     "walker-fast-seeds-runs": (SWEEP_RUNS / "walker-fast-seeds",
                                "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18",
                                SWEEP_RUNS / "walker-fast-alone"),
+    "hardcore-seeds-runs": (SWEEP_RUNS / "hardcore-seeds",
+                            "`td3walker sweep benchmarks/sweeps/hardcore-seeds.toml --jobs 1`, alone, 2026-12-18", None),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
