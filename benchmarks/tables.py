@@ -87,7 +87,8 @@ PRESETS = [
      "(it with a time-out terminal too)"),
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
     ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
-     "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; other seeds not yet measured"),
+     "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; seed 3 (new), 2 hours alone on a "
+     "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seeds 4-5 not yet run"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-200k average"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
