@@ -217,7 +217,7 @@ def seeds_table(folder: Path, source: str, alone: Path | None = None) -> str:
     time to its first evaluation at each of the task's thresholds, and how well it held the highest;
     with ``alone``, the wall time to the highest of the same seed's run there, trained alone."""
     rows, thresholds = [], None
-    alone_runs = {seed: run_dir for _, seed, run_dir in sweep_runs(alone)} if alone and _has_runs(alone) else {}
+    alone_runs = _runs_by_seed(alone) if alone else {}
     for _, seed, run_dir in sweep_runs(folder):
         episodes, evals = read_run(run_dir)
         thresholds = thresholds or default_thresholds(TD3Config.from_toml(run_dir / "config.toml").env.id)
@@ -239,11 +239,11 @@ def seeds_table(folder: Path, source: str, alone: Path | None = None) -> str:
             + f"\n\nRuns: {source}; each run's 100 fresh episodes: {FRESH} in its folder{alone_source}.\n")
 
 
-def _has_runs(folder: Path) -> bool:
+def _runs_by_seed(folder: Path) -> dict[int, Path]:
     try:
-        return bool(sweep_runs(folder))
+        return {seed: run_dir for _, seed, run_dir in sweep_runs(folder)}
     except TD3WalkerError:  # no folder yet, or none of its runs has logs yet
-        return False
+        return {}
 
 
 def _alone_time(run_dir: Path | None, threshold: float) -> str:
