@@ -14,8 +14,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import re
+import statistics
 import sys
+import tomllib
 from pathlib import Path
 
 from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, validation_rules
@@ -59,6 +62,12 @@ SEED_TABLES = {
     "hardcore-seeds-runs": (SWEEP_RUNS / "hardcore-seeds",
                             "`td3walker sweep benchmarks/sweeps/hardcore-seeds.toml --jobs 1`, alone, 2026-12-18", None),
 }
+# each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
+# (the candidates' runs, the preset's runs of the same seeds, the budget in env steps, the threshold, the command)
+SCREEN_TABLES = {
+    "fast-candidates": (SWEEP_RUNS / "fast-candidates", SWEEP_RUNS / "walker-fast-seeds", 60_000, 300.0,
+                        "`td3walker sweep benchmarks/sweeps/fast-candidates-60k.toml --jobs 2`, 2026-12-18"),
+}
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
 # (the recipe in a word where the card's command sets more than its preset: the card has it whole)
@@ -88,7 +97,8 @@ PRESETS = [
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
     ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
      "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; seed 3 (new), 2 hours alone on a "
-     "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seeds 4-5 not yet run"),
+     "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seed 4 (new), alone on it (2.49M): 293.1, "
+     "8% falls; seed 5 not yet run"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-200k average"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
@@ -254,6 +264,45 @@ def _alone_time(run_dir: Path | None, threshold: float) -> str:
     return "never" if found.env_steps is None else f"{found.wall_seconds:.0f} s"
 
 
+def screen_table(folder: Path, baseline: Path, budget: int, threshold: float, source: str) -> str:
+    """A row per variant, the preset's first: each seed's first evaluation >= threshold up to ``budget`` env
+    steps, their median (a seed that never got there counting as later than any), and how many of the
+    evaluations after each first one held the threshold."""
+    sweep = tomllib.loads((folder / "sweep.toml").read_text())  # the sweep's own copy: every variant and seed
+    seeds = sweep["seeds"]
+    found = {(variant, seed): run_dir for variant, seed, run_dir in sweep_runs(folder)}
+    runs = {"the preset": {seed: run_dir for _, seed, run_dir in sweep_runs(baseline)}}
+    runs.update({f"`{variant}`": {seed: found[variant, seed] for seed in seeds if (variant, seed) in found}
+                 for variant in sweep["variants"]})
+    rows = []
+    for name, by_seed in runs.items():
+        cells, firsts, held, after = [], [], 0, 0
+        for seed in seeds:
+            if seed not in by_seed:
+                cells.append("not run")
+                continue
+            evals = [r for r in read_run(by_seed[seed])[1] if r["env_steps"] <= budget]
+            if not evals or evals[-1]["env_steps"] < budget:
+                cells.append(f"to {int(evals[-1]['env_steps']) if evals else 0:,} only")
+                continue
+            first = next((int(r["env_steps"]) for r in evals if r["mean"] >= threshold), None)
+            firsts.append(math.inf if first is None else first)
+            later = [r for r in evals if first is not None and r["env_steps"] > first]
+            held, after = held + sum(r["mean"] >= threshold for r in later), after + len(later)
+            cells.append("never" if first is None else f"{first:,}")
+        median = statistics.median(firsts) if firsts else None
+        of = f" ({len(firsts)} of {len(seeds)} seeds)" if 0 < len(firsts) < len(seeds) else ""
+        rows.append([name] + cells + ["-" if median is None else ("never" if math.isinf(median) else f"{median:,.0f}") + of,
+                                      f"{held} of {after}" if after else "-"])
+    header = (["variant"] + [f"seed {s}" for s in seeds] + [f"median first >= {threshold:g}",
+                                                           f"later evaluations >= {threshold:g}"])
+    return ("\n".join(table(header, rows, markdown=True))
+            + f"\n\nBy seed: the env steps to the first evaluation (20 episodes, every 10k) >= {threshold:g} up to "
+              f"{budget:,} (never: not by then). Runs: {source}, in "
+              f"{folder.relative_to(ROOT)}; the preset: its runs of the same seeds in {baseline.relative_to(ROOT)}, "
+              f"cut at {budget:,} (the first {budget:,} env steps a sweep of it trains are these).\n")
+
+
 def sweep_reports() -> dict[str, tuple]:
     """Each sweep table's (variant rows, run rows), read once for its table and its plot."""
     return {name: sweep_report(runs, threshold, variants) for name, (runs, variants, threshold, _) in SWEEP_TABLES.items()}
@@ -273,7 +322,8 @@ def tables(reports: dict[str, tuple] | None = None) -> dict[str, str]:
     return {"results": results_table(), "results-site": results_table(links=False), "results-short": summary_table(),
             "presets": presets_table(), "config-reference": config_reference(),
             **{name: sweep_table(name, report) for name, report in reports.items()},
-            **{name: seeds_table(*entry) for name, entry in SEED_TABLES.items()}}
+            **{name: seeds_table(*entry) for name, entry in SEED_TABLES.items()},
+            **{name: screen_table(*entry) for name, entry in SCREEN_TABLES.items()}}
 
 
 def rebuilt(text: str, built: dict[str, str], where: str) -> str:

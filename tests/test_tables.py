@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -64,3 +65,46 @@ def test_the_walker_fast_seeds_trained_alone_are_their_sweep_runs_again_up_to_th
         for row, other in zip(mine, theirs):
             assert {k: v for k, v in row.items() if k != "wall_seconds"} == \
                 {k: v for k, v in other.items() if k != "wall_seconds"}
+
+
+def test_the_screen_table_pairs_each_candidate_with_the_presets_runs_of_the_same_seeds_cut_at_the_budget():
+    """Each cell is that seed's first evaluation >= 300 up to the budget, read here from the CSVs themselves;
+    a candidate that resets the preset's learner evaluates as the preset's run of its seed did up to its
+    first reset, so the pairs are the same runs until the candidate's change."""
+    import csv
+
+    from td3walker import TD3Config
+    from td3walker.logs import read_csv
+
+    tables = load_tables()
+    folder, baseline, budget, threshold, _ = tables.SCREEN_TABLES["fast-candidates"]
+    text = tables.screen_table(folder, baseline, budget, threshold, "")
+    sweep = tomllib.loads((folder / "sweep.toml").read_text())
+
+    def first(run: Path) -> str:
+        if not run.is_dir():
+            return "not run"
+        with open(run / "evaluations.csv") as f:
+            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= budget]
+        if int(rows[-1]["env_steps"]) < budget:  # a screen stopped part way: its runs go on when it resumes
+            return f"to {int(rows[-1]['env_steps']):,} only"
+        return next((f"{int(r['env_steps']):,}" for r in rows if float(r["mean"]) >= threshold), "never")
+
+    preset = [first(baseline / f"fast-ln-b128-utd3-fall-10-seed{s}") for s in sweep["seeds"]]
+    assert f"| the preset | {' | '.join(preset)} |" in text
+    for variant in sweep["variants"]:
+        cells = [first(folder / f"{variant}-seed{s}") for s in sweep["seeds"]]
+        assert f"| `{variant}` | {' | '.join(cells)} |" in text
+        preset_updates = TD3Config.preset("walker-fast").algorithm.updates_per_step
+        for seed in sweep["seeds"]:
+            run = folder / f"{variant}-seed{seed}"
+            if not run.is_dir():
+                continue
+            config = TD3Config.from_toml(run / "config.toml")
+            every = config.algorithm.reset_every
+            if config.algorithm.updates_per_step != preset_updates or not every:
+                continue
+            mine, theirs = (read_csv(path / "evaluations.csv")
+                            for path in (run, baseline / f"fast-ln-b128-utd3-fall-10-seed{seed}"))
+            assert [dict(r, wall_seconds=0) for r in mine if r["env_steps"] <= every] == \
+                [dict(r, wall_seconds=0) for r in theirs if r["env_steps"] <= every]
