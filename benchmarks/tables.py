@@ -14,18 +14,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import re
-import statistics
 import sys
-import tomllib
 from pathlib import Path
 
 from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, validation_rules
 from td3walker.errors import TD3WalkerError
 from td3walker.logs import read_run
 from td3walker.reports import default_thresholds, milestones, table
-from td3walker.sweep_report import plot_sweep, render, sweep_report, sweep_runs
+from td3walker.sweep_report import median_to_solve, plot_sweep, render, sweep_copy, sweep_report, sweep_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ROOT / "benchmarks" / "learning-runs"
@@ -268,7 +265,7 @@ def screen_table(folder: Path, baseline: Path, budget: int, threshold: float, so
     """A row per variant, the preset's first: each seed's first evaluation >= threshold up to ``budget`` env
     steps, their median (a seed that never got there counting as later than any), and how many of the
     evaluations after each first one held the threshold."""
-    sweep = tomllib.loads((folder / "sweep.toml").read_text())  # the sweep's own copy: every variant and seed
+    sweep = sweep_copy(folder)  # every variant and seed, run or not
     seeds = sweep["seeds"]
     found = {(variant, seed): run_dir for variant, seed, run_dir in sweep_runs(folder)}
     runs = {"the preset": {seed: run_dir for _, seed, run_dir in sweep_runs(baseline)}}
@@ -286,14 +283,14 @@ def screen_table(folder: Path, baseline: Path, budget: int, threshold: float, so
                 cells.append(f"to {int(evals[-1]['env_steps']) if evals else 0:,} only")
                 continue
             first = next((int(r["env_steps"]) for r in evals if r["mean"] >= threshold), None)
-            firsts.append(math.inf if first is None else first)
+            firsts.append(first)
             later = [r for r in evals if first is not None and r["env_steps"] > first]
             held, after = held + sum(r["mean"] >= threshold for r in later), after + len(later)
             cells.append("never" if first is None else f"{first:,}")
-        median = statistics.median(firsts) if firsts else None
+        solved = median_to_solve(firsts) if firsts else None
+        median = "-" if not firsts else "never" if solved is None else f"{solved:,.0f}"
         of = f" ({len(firsts)} of {len(seeds)} seeds)" if 0 < len(firsts) < len(seeds) else ""
-        rows.append([name] + cells + ["-" if median is None else ("never" if math.isinf(median) else f"{median:,.0f}") + of,
-                                      f"{held} of {after}" if after else "-"])
+        rows.append([name] + cells + [median + of, f"{held} of {after}" if after else "-"])
     header = (["variant"] + [f"seed {s}" for s in seeds] + [f"median first >= {threshold:g}",
                                                            f"later evaluations >= {threshold:g}"])
     return ("\n".join(table(header, rows, markdown=True))

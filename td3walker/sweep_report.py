@@ -71,7 +71,8 @@ def sweep_runs(folder: Path, variants: list[str] | None = None) -> list[tuple[st
     return runs
 
 
-def _sweep_copy(folder: Path) -> dict:
+def sweep_copy(folder: Path) -> dict:
+    """The sweep file a sweep kept beside its runs, parsed ({} if there is none)."""
     path = folder / SWEEP_COPY
     try:
         return tomllib.loads(path.read_text()) if path.is_file() else {}
@@ -80,7 +81,7 @@ def _sweep_copy(folder: Path) -> dict:
 
 
 def _sweep_order(folder: Path) -> list[str]:
-    return list(_sweep_copy(folder).get("variants", {}))
+    return list(sweep_copy(folder).get("variants", {}))
 
 
 def run_row(variant: str, seed: int, run_dir: Path, threshold: float | None) -> RunRow:
@@ -104,7 +105,7 @@ def _median(values) -> float | None:
     return statistics.median(values) if values else None
 
 
-def _median_to_solve(values: list) -> float | None:
+def median_to_solve(values: list) -> float | None:
     """The median over all runs of a cost to solve, a run that never solved counting as more than any."""
     median = statistics.median(math.inf if v is None else v for v in values)
     return None if math.isinf(median) else median
@@ -115,8 +116,8 @@ def variant_row(variant: str, rows: list[RunRow]) -> VariantRow:
     steps = [r.env_steps for r in solved]
     trained = [r.trained for r in rows]
     return VariantRow(variant, len(rows), (min(trained), max(trained)), len(solved),
-                      _median_to_solve([r.env_steps for r in rows]), (min(steps), max(steps)) if steps else None,
-                      _median_to_solve([r.episodes for r in rows]), _median_to_solve([r.wall_seconds for r in rows]),
+                      median_to_solve([r.env_steps for r in rows]), (min(steps), max(steps)) if steps else None,
+                      median_to_solve([r.episodes for r in rows]), median_to_solve([r.wall_seconds for r in rows]),
                       _median(r.best for r in rows), _median(r.final for r in rows),
                       _median(r.later_share for r in solved))
 
@@ -124,7 +125,7 @@ def variant_row(variant: str, rows: list[RunRow]) -> VariantRow:
 def sweep_report(folder: str | Path, threshold: float | None = None,
                  variants: list[str] | None = None) -> tuple[list[VariantRow], list[RunRow]]:
     folder = Path(folder)
-    threshold = threshold if threshold is not None else _sweep_copy(folder).get("threshold")
+    threshold = threshold if threshold is not None else sweep_copy(folder).get("threshold")
     runs = [run_row(v, s, path, threshold) for v, s, path in sweep_runs(folder, variants)]
     names = list(dict.fromkeys(r.variant for r in runs))
     return [variant_row(v, [r for r in runs if r.variant == v]) for v in names], runs

@@ -80,6 +80,7 @@ def test_the_screen_table_pairs_each_candidate_with_the_presets_runs_of_the_same
     folder, baseline, budget, threshold, _ = tables.SCREEN_TABLES["fast-candidates"]
     text = tables.screen_table(folder, baseline, budget, threshold, "")
     sweep = tomllib.loads((folder / "sweep.toml").read_text())
+    preset_updates = TD3Config.preset("walker-fast").algorithm.updates_per_step
 
     def first(run: Path) -> str:
         if not run.is_dir():
@@ -95,7 +96,6 @@ def test_the_screen_table_pairs_each_candidate_with_the_presets_runs_of_the_same
     for variant in sweep["variants"]:
         cells = [first(folder / f"{variant}-seed{s}") for s in sweep["seeds"]]
         assert f"| `{variant}` | {' | '.join(cells)} |" in text
-        preset_updates = TD3Config.preset("walker-fast").algorithm.updates_per_step
         for seed in sweep["seeds"]:
             run = folder / f"{variant}-seed{seed}"
             if not run.is_dir():
