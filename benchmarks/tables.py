@@ -61,8 +61,11 @@ SEED_TABLES = {
 }
 # each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
 # (the candidates' runs, the preset's runs of the same seeds, the budget in env steps, the threshold, the command)
+# a screen's runs, the preset's runs of its seeds, its budget, threshold, variants (the sweep file's first version
+# had all four; today's has the ones still screened) and source
 SCREEN_TABLES = {
     "fast-candidates": (SWEEP_RUNS / "fast-candidates", SWEEP_RUNS / "walker-fast-seeds", 60_000, 300.0,
+                        ("fast-resets-20k", "fast-utd6-resets-20k", "fast-utd6", "fast-simba"),
                         "`td3walker sweep benchmarks/sweeps/fast-candidates-60k.toml --jobs 2`, 2026-12-18"),
 }
 FRESH = "evaluation.json"
@@ -261,16 +264,16 @@ def _alone_time(run_dir: Path | None, threshold: float) -> str:
     return "never" if found.env_steps is None else f"{found.wall_seconds:.0f} s"
 
 
-def screen_table(folder: Path, baseline: Path, budget: int, threshold: float, source: str) -> str:
+def screen_table(folder: Path, baseline: Path, budget: int, threshold: float, variants: tuple[str, ...],
+                 source: str) -> str:
     """A row per variant, the preset's first: each seed's first evaluation >= threshold up to ``budget`` env
     steps, their median (a seed that never got there counting as later than any), and how many of the
     evaluations after each first one held the threshold."""
-    sweep = sweep_copy(folder)  # every variant and seed, run or not
-    seeds = sweep["seeds"]
+    seeds = sweep_copy(folder)["seeds"]  # every seed, run or not
     found = {(variant, seed): run_dir for variant, seed, run_dir in sweep_runs(folder)}
     runs = {"the preset": {seed: run_dir for _, seed, run_dir in sweep_runs(baseline)}}
     runs.update({f"`{variant}`": {seed: found[variant, seed] for seed in seeds if (variant, seed) in found}
-                 for variant in sweep["variants"]})
+                 for variant in variants})
     rows = []
     for name, by_seed in runs.items():
         cells, firsts, held, after = [], [], 0, 0

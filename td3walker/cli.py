@@ -543,8 +543,6 @@ def cmd_presets(args) -> int:
             tricks.append("layer-normed critics")
         if c.algorithm.simba_critics:
             tricks.append("SimBa critics")
-        if c.algorithm.reset_every:
-            tricks.append(f"resets every {c.algorithm.reset_every:,} env steps")
         if c.algorithm.batch_size != AlgorithmConfig.batch_size:
             tricks.append(f"batches of {c.algorithm.batch_size}")
         if c.algorithm.updates_per_step != AlgorithmConfig.updates_per_step:

@@ -38,6 +38,7 @@ REMOVED_KEYS = {
     "algorithm.fork_model_width": 0,
     "algorithm.fork_fade_return": 300.0,
     "algorithm.n_step": 1,
+    "algorithm.reset_every": 0,
     "noise.beta": 0.0,
 }
 
@@ -74,9 +75,6 @@ class AlgorithmConfig:
     # Not in the paper: SimBa's critics (Lee et al., 2024): residual blocks with learned layer norms,
     # hidden_depth of them at hidden_width (4x inside), on observations through running statistics.
     simba_critics: bool = False
-    # Not in the paper: every this many env steps, new networks and optimisers in place of the
-    # learned ones, the replay buffer kept (the resets of SR-SAC and BRO, D'Oro et al. 2023). 0: never.
-    reset_every: int = 0
 
 
 @dataclass(frozen=True)
@@ -239,10 +237,6 @@ DESCRIPTIONS = {
     "algorithm.simba_critics": "SimBa's critics: hidden_depth residual blocks (x + W2 relu(W1 LN(x)), 4x as wide inside) "
                                "between a linear embedding and a layer norm, on the observations through their running "
                                "mean and variance; not in the paper",
-    "algorithm.reset_every": "> 0: in the first chunk past every multiple of this many env steps (once learning has "
-                             "started) the actor, the critics, their targets and optimisers start again from a new "
-                             "initialisation, the replay buffer kept (the actor's moving average, "
-                             "training.policy_ema_steps, goes on across it); 0: never; not in the paper",
     "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
     "noise.sigma": "sigma of the Gaussian exploration noise at the start, in units of the action half-range",
     "noise.sigma_final": "the sigma a decaying schedule ends at (unused by constant)",
@@ -358,7 +352,6 @@ def validate(config: TD3Config, check=_check) -> None:
     check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
     check(not (alg.simba_critics and alg.critic_layer_norm), "algorithm.critic_layer_norm",
           "false with algorithm.simba_critics (SimBa's blocks have layer norms of their own)", alg.critic_layer_norm)
-    check(alg.reset_every >= 0, "algorithm.reset_every", ">= 0 (0: never)", alg.reset_every)
     check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)
@@ -377,8 +370,6 @@ def validate(config: TD3Config, check=_check) -> None:
     check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
           "0 when training.eval_every is 0 (it averages the evaluated policies; set "
           "training.average_from = 0 too)", tr.average_from)
-    check(tr.average_from == 0 or alg.reset_every == 0, "training.average_from",
-          "0 with algorithm.reset_every (a weight average over a reset mixes unrelated networks)", tr.average_from)
     check(tr.policy_ema_steps >= 0, "training.policy_ema_steps", ">= 0 (0: the online actor)", tr.policy_ema_steps)
     check(tr.snapshot_every >= 0, "training.snapshot_every", ">= 0 (0: no snapshots)", tr.snapshot_every)
     check(tr.learner_threads >= 0, "training.learner_threads", ">= 0 (0: one per core, JAX's choice)", tr.learner_threads)

@@ -31,13 +31,6 @@ def updates_due(config: TD3Config, env_steps: int) -> int:
     return math.floor(max(0, env_steps - a.learning_starts) * a.updates_per_step + 1e-9)
 
 
-def resets_due(config: TD3Config, before: int, after: int) -> bool:
-    """Whether the chunk of env steps ``before`` + 1 to ``after`` is the first past a multiple of
-    ``reset_every`` (a chunk that ends on one is not: its evaluation and saved policy come first)."""
-    every = config.algorithm.reset_every
-    return every > 0 and (after - 1) // every > (before - 1) // every
-
-
 def ema_update(average: Layers, layers: Layers, steps: int, horizon: int) -> Layers:
     """The moving average of the actor's weights after ``steps`` more env steps: it keeps
     exp(-steps / horizon) of itself and takes the rest from ``layers`` (new arrays: the old
@@ -82,14 +75,11 @@ class Learner:
     def learn(self, chunk: replay_lib.Batch, n_new: int, counters) -> int:
         """Store ``n_new`` transitions of ``chunk`` and dispatch the update groups now due;
         returns the critic updates dispatched."""
-        state = self.state  # replaced only once the call is dispatched: a crash before rolls back whole
-        if resets_due(self.config, counters.env_steps - n_new, counters.env_steps) and counters.updates_dispatched:
-            state = td3.reset(self.spec, state)
         groups = (updates_due(self.config, counters.env_steps) - counters.updates_dispatched) // self.spec.policy_delay
         n_updates = groups * self.spec.policy_delay
         if not 0 <= n_updates <= self.max_updates:  # cannot happen: see max_updates
             raise RuntimeError(f"internal error: {n_updates} updates due for one chunk (at most {self.max_updates})")
-        self.state, self.replay, metrics = self.learn_call(state, self.replay, chunk, n_new, groups)
+        self.state, self.replay, metrics = self.learn_call(self.state, self.replay, chunk, n_new, groups)
         counters.updates_dispatched += n_updates
         if n_updates:
             self.metrics = metrics

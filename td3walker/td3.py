@@ -109,13 +109,6 @@ def init(spec: TD3Spec, key: jax.Array) -> LearnerState:
                         critic_tx.init(critic), key, jnp.int32(0), jnp.int32(0), stats)
 
 
-def reset(spec: TD3Spec, state: LearnerState) -> LearnerState:
-    """New networks, targets and optimisers, drawn from the state's own key; the update counts kept."""
-    key, init_key = jax.random.split(state.key)
-    return init(spec, init_key)._replace(key=key, updates=state.updates, actor_updates=state.actor_updates,
-                                         obs_stats=state.obs_stats)  # the statistics of the buffer, kept too
-
-
 def add_to_obs_stats(stats: ObsStats, obs: jax.Array, n_new: jax.Array) -> ObsStats:
     """The statistics with the first ``n_new`` rows of ``obs`` added (Chan et al.'s pairwise update)."""
     rows = (jnp.arange(obs.shape[0]) < n_new)[:, None]

@@ -108,9 +108,9 @@ def test_resume_can_extend_the_budget(tmp_path):
     assert raw.count(b"\n") > 2 and raw.count(b"\r\n") == raw.count(b"\n")
 
 
-def test_simba_critics_and_resets_resume_exactly(tmp_path):
-    """The SimBa critics' running statistics and a reset past the checkpoint come back as in a straight run."""
-    settings = config().override("algorithm.simba_critics", True).override("algorithm.reset_every", 1500)
+def test_simba_critics_resume_exactly(tmp_path):
+    """The SimBa critics' running statistics come back as in a straight run."""
+    settings = config().override("algorithm.simba_critics", True)
     td3walker.train(settings.override("training.total_steps", 2500), tmp_path / "straight", tensorboard=False)
     td3walker.train(settings.override("training.total_steps", 1200), tmp_path / "resumed", tensorboard=False)
     td3walker.resume(tmp_path / "resumed", total_steps=2500, tensorboard=False)

@@ -69,16 +69,16 @@ def test_the_walker_fast_seeds_trained_alone_are_their_sweep_runs_again_up_to_th
 
 def test_the_screen_table_pairs_each_candidate_with_the_presets_runs_of_the_same_seeds_cut_at_the_budget():
     """Each cell is that seed's first evaluation >= 300 up to the budget, read here from the CSVs themselves;
-    a candidate that resets the preset's learner evaluates as the preset's run of its seed did up to its
-    first reset, so the pairs are the same runs until the candidate's change."""
+    a candidate that reset the preset's learner (`algorithm.reset_every`, since removed) evaluated as the
+    preset's run of its seed did up to its first reset, so the pairs are the same runs until the change."""
     import csv
 
     from td3walker import TD3Config
     from td3walker.logs import read_csv
 
     tables = load_tables()
-    folder, baseline, budget, threshold, _ = tables.SCREEN_TABLES["fast-candidates"]
-    text = tables.screen_table(folder, baseline, budget, threshold, "")
+    folder, baseline, budget, threshold, variants, _ = tables.SCREEN_TABLES["fast-candidates"]
+    text = tables.screen_table(folder, baseline, budget, threshold, variants, "")
     sweep = tomllib.loads((folder / "sweep.toml").read_text())
     preset_updates = TD3Config.preset("walker-fast").algorithm.updates_per_step
 
@@ -93,16 +93,16 @@ def test_the_screen_table_pairs_each_candidate_with_the_presets_runs_of_the_same
 
     preset = [first(baseline / f"fast-ln-b128-utd3-fall-10-seed{s}") for s in sweep["seeds"]]
     assert f"| the preset | {' | '.join(preset)} |" in text
-    for variant in sweep["variants"]:
+    for variant in variants:
         cells = [first(folder / f"{variant}-seed{s}") for s in sweep["seeds"]]
         assert f"| `{variant}` | {' | '.join(cells)} |" in text
         for seed in sweep["seeds"]:
             run = folder / f"{variant}-seed{seed}"
             if not run.is_dir():
                 continue
-            config = TD3Config.from_toml(run / "config.toml")
-            every = config.algorithm.reset_every
-            if config.algorithm.updates_per_step != preset_updates or not every:
+            algorithm = tomllib.loads((run / "config.toml").read_text())["algorithm"]  # as it ran: resets were removed
+            every = algorithm.get("reset_every", 0)
+            if algorithm["updates_per_step"] != preset_updates or not every:
                 continue
             mine, theirs = (read_csv(path / "evaluations.csv")
                             for path in (run, baseline / f"fast-ln-b128-utd3-fall-10-seed{seed}"))
