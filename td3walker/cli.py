@@ -541,8 +541,6 @@ def cmd_presets(args) -> int:
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}{over}")
         if c.algorithm.critic_layer_norm:
             tricks.append("layer-normed critics")
-        if c.algorithm.simba_critics:
-            tricks.append("SimBa critics")
         if c.algorithm.batch_size != AlgorithmConfig.batch_size:
             tricks.append(f"batches of {c.algorithm.batch_size}")
         if c.algorithm.updates_per_step != AlgorithmConfig.updates_per_step:

@@ -39,6 +39,7 @@ REMOVED_KEYS = {
     "algorithm.fork_fade_return": 300.0,
     "algorithm.n_step": 1,
     "algorithm.reset_every": 0,
+    "algorithm.simba_critics": False,
     "noise.beta": 0.0,
 }
 
@@ -72,9 +73,6 @@ class AlgorithmConfig:
     # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
-    # Not in the paper: SimBa's critics (Lee et al., 2024): residual blocks with learned layer norms,
-    # hidden_depth of them at hidden_width (4x inside), on observations through running statistics.
-    simba_critics: bool = False
 
 
 @dataclass(frozen=True)
@@ -227,16 +225,12 @@ DESCRIPTIONS = {
     "algorithm.target_noise": "sigma of the target-policy smoothing noise, eq. (1), in units of the action half-range",
     "algorithm.target_noise_clip": "c of eq. (1): the smoothing noise is clipped to [-c, c], same units",
     "algorithm.policy_delay": "critic updates per actor and target update (the delayed policy update)",
-    "algorithm.hidden_width": "units in each hidden layer of the actor and critics (the paper: 120 on v3, 190 on hardcore; "
-                              "SimBa critics: their blocks' width, 4x inside)",
-    "algorithm.hidden_depth": "hidden layers of the actor and of each critic (SimBa critics: their residual blocks)",
+    "algorithm.hidden_width": "units in each hidden layer of the actor and critics (the paper: 120 on v3, 190 on hardcore)",
+    "algorithm.hidden_depth": "hidden layers of the actor and of each critic",
     "algorithm.replay_size": "capacity of the replay buffer, in transitions",
     "algorithm.learning_starts": "env steps of uniformly random actions before the first update",
     "algorithm.updates_per_step": "critic updates per env step once learning starts (may be fractional)",
     "algorithm.critic_layer_norm": "a layer norm (no learned scale or shift) before each ReLU of the critics; not in the paper",
-    "algorithm.simba_critics": "SimBa's critics: hidden_depth residual blocks (x + W2 relu(W1 LN(x)), 4x as wide inside) "
-                               "between a linear embedding and a layer norm, on the observations through their running "
-                               "mean and variance; not in the paper",
     "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
     "noise.sigma": "sigma of the Gaussian exploration noise at the start, in units of the action half-range",
     "noise.sigma_final": "the sigma a decaying schedule ends at (unused by constant)",
@@ -316,9 +310,10 @@ def _coerce(key: str, value: Any, type_name: Any, source: str) -> Any:
 def _check_removed(key: str, value: Any, source: str) -> None:
     """A removed switch is accepted at its old default (files written before it went), else refused."""
     default = REMOVED_KEYS[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != default:
+    if isinstance(value, bool) != isinstance(default, bool) or not isinstance(value, (int, float)) or value != default:
+        toml = lambda v: str(v).lower() if isinstance(v, bool) else repr(v)  # noqa: E731  as the file says it
         raise ConfigError(f"{source}: '{key}' was removed from td3walker (measured no better; see docs/tried.md): "
-                          f"drop it, or set it to {default!r}, got {value!r}")
+                          f"drop it, or set it to {toml(default)}, got {toml(value)}")
 
 
 def _article(type_name: str) -> str:
@@ -350,8 +345,6 @@ def validate(config: TD3Config, check=_check) -> None:
     check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
     check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
     check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
-    check(not (alg.simba_critics and alg.critic_layer_norm), "algorithm.critic_layer_norm",
-          "false with algorithm.simba_critics (SimBa's blocks have layer norms of their own)", alg.critic_layer_norm)
     check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)

@@ -43,7 +43,6 @@ BRANCH_FIXED = {  # settings a branch cannot change, and why
     "algorithm.hidden_width": "the checkpoint's array shapes",
     "algorithm.hidden_depth": "the checkpoint's array shapes",
     "algorithm.critic_layer_norm": "what the checkpoint's critics compute",
-    "algorithm.simba_critics": "what the checkpoint's critics compute",
     "algorithm.replay_size": "the checkpoint's array shapes",
     "algorithm.learning_starts": "the update count, counted from it",
     "algorithm.updates_per_step": "the update count, counted with it",

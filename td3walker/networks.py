@@ -1,10 +1,9 @@
-"""Actor and twin critic as plain MLPs over parameter pytrees, or the critics as SimBa networks.
+"""Actor and twin critic as plain MLPs over parameter pytrees.
 
 Parameters are a list of ``{"w": (in, out), "b": (out,)}`` layers, so the same arrays
 run in JAX for learning and in numpy for acting (see ``policy.py``). The two critics
 share one parameter pytree whose leaves carry a leading axis of size 2 and are
-evaluated with ``jax.vmap``: one batched matmul per layer instead of two. A SimBa critic
-(``algorithm.simba_critics``) is a dict of such layers and layer norms instead of a list.
+evaluated with ``jax.vmap``: one batched matmul per layer instead of two.
 """
 
 from __future__ import annotations
@@ -68,39 +67,6 @@ def mlp(params: Params, x: jax.Array, normalise: bool = False) -> jax.Array:
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
-def affine_layer_norm(x: jax.Array, norm: dict[str, jax.Array]) -> jax.Array:
-    """A layer norm with a learned scale and shift (SimBa's)."""
-    return layer_norm(x) * norm["scale"] + norm["shift"]
-
-
-def init_simba(key: jax.Array, in_dim: int, width: int, blocks: int) -> dict:
-    """SimBa (Lee et al., 2024): a linear embedding to ``width``, ``blocks`` residual blocks, a
-    layer norm and a linear output to one value; each block x + W2 relu(W1 LN(x)), 4x as wide inside.
-    Initialised as SimBa's code does: orthogonal embedding and output, He-normal blocks, zero biases."""
-    orthogonal, he_normal = jax.nn.initializers.orthogonal(1.0), jax.nn.initializers.he_normal()
-    keys = iter(jax.random.split(key, 2 * blocks + 2))
-    dense = lambda init, n_in, n_out: {"w": init(next(keys), (n_in, n_out), jnp.float32),  # noqa: E731
-                                       "b": jnp.zeros(n_out, jnp.float32)}
-    norm = lambda: {"scale": jnp.ones(width, jnp.float32), "shift": jnp.zeros(width, jnp.float32)}  # noqa: E731
-    return {"embed": dense(orthogonal, in_dim, width),
-            "blocks": [{"norm": norm(), "layers": [dense(he_normal, width, 4 * width), dense(he_normal, 4 * width, width)]}
-                       for _ in range(blocks)],
-            "norm": norm(), "out": dense(orthogonal, width, 1)}
-
-
-def simba(params: dict, x: jax.Array) -> jax.Array:
-    x = x @ params["embed"]["w"] + params["embed"]["b"]
-    for block in params["blocks"]:
-        up, down = block["layers"]
-        x = x + jax.nn.relu(affine_layer_norm(x, block["norm"]) @ up["w"] + up["b"]) @ down["w"] + down["b"]
-    return affine_layer_norm(x, params["norm"]) @ params["out"]["w"] + params["out"]["b"]
-
-
-def critic(params, x: jax.Array, normalise: bool = False) -> jax.Array:
-    """One critic's output: a SimBa network's (its parameters a dict), else the MLP's."""
-    return simba(params, x) if isinstance(params, dict) else mlp(params, x, normalise)
-
-
 def actor_sizes(obs_dim: int, act_dim: int, width: int, depth: int) -> list[int]:
     return [obs_dim] + [width] * depth + [act_dim]
 
@@ -113,11 +79,8 @@ def init_actor(key, obs_dim, act_dim, width, depth) -> Params:
     return init_mlp(key, actor_sizes(obs_dim, act_dim, width, depth))
 
 
-def init_twin_critic(key, obs_dim, act_dim, width, depth, simba_critic: bool = False) -> Params | dict:
-    """Two MLP critics of ``depth`` hidden layers, or two SimBa critics of ``depth`` blocks."""
+def init_twin_critic(key, obs_dim, act_dim, width, depth) -> Params:
     keys = jax.random.split(key, 2)
-    if simba_critic:
-        return jax.vmap(lambda k: init_simba(k, obs_dim + act_dim, width, depth))(keys)
     sizes = critic_sizes(obs_dim, act_dim, width, depth)
     return jax.vmap(lambda k: init_mlp(k, sizes))(keys)
 
@@ -130,11 +93,11 @@ def actor_apply(params: Params, obs: jax.Array, scale: jax.Array, offset: jax.Ar
 def twin_critic_apply(params: Params, obs: jax.Array, action: jax.Array, normalise: bool = False) -> jax.Array:
     """(Q1(s, a), Q2(s, a)) with shape (2, batch)."""
     x = jnp.concatenate([obs, action], axis=-1)
-    return jax.vmap(lambda p: critic(p, x, normalise)[..., 0])(params)
+    return jax.vmap(lambda p: mlp(p, x, normalise)[..., 0])(params)
 
 
 def single_critic_apply(params: Params, index: int, obs: jax.Array, action: jax.Array,
                         normalise: bool = False) -> jax.Array:
     """Q_index(s, a) alone, with shape (batch,)."""
     one = jax.tree.map(lambda leaf: leaf[index], params)
-    return critic(one, jnp.concatenate([obs, action], axis=-1), normalise)[..., 0]
+    return mlp(one, jnp.concatenate([obs, action], axis=-1), normalise)[..., 0]

@@ -43,7 +43,6 @@ class TD3Spec:
     target_noise_clip: float
     policy_delay: int
     critic_layer_norm: bool
-    simba_critics: bool
 
     @classmethod
     def from_config(cls, algorithm: AlgorithmConfig, obs_dim: int, act_dim: int, low, high) -> TD3Spec:
@@ -62,15 +61,6 @@ class TD3Spec:
         return (np.asarray(self.action_high, np.float32) + np.asarray(self.action_low, np.float32)) / 2
 
 
-class ObsStats(NamedTuple):
-    """The running mean and variance of every observation stored (SimBa's running statistics norm),
-    what the SimBa critics see their observations through."""
-
-    count: jax.Array
-    mean: jax.Array
-    m2: jax.Array  # the sum of squared deviations from the mean
-
-
 class LearnerState(NamedTuple):
     actor: Params
     critic: Params  # twin critic: leaves carry a leading axis of 2
@@ -81,7 +71,6 @@ class LearnerState(NamedTuple):
     key: jax.Array
     updates: jax.Array  # critic updates done
     actor_updates: jax.Array  # actor (and target) updates done
-    obs_stats: ObsStats | None = None  # with algorithm.simba_critics
 
 
 class Metrics(NamedTuple):
@@ -98,35 +87,11 @@ def optimisers(spec: TD3Spec) -> tuple[optax.GradientTransformation, optax.Gradi
 def init(spec: TD3Spec, key: jax.Array) -> LearnerState:
     key, akey, ckey = jax.random.split(key, 3)
     actor = networks.init_actor(akey, spec.obs_dim, spec.act_dim, spec.hidden_width, spec.hidden_depth)
-    critic = networks.init_twin_critic(ckey, spec.obs_dim, spec.act_dim, spec.hidden_width, spec.hidden_depth,
-                                       spec.simba_critics)
+    critic = networks.init_twin_critic(ckey, spec.obs_dim, spec.act_dim, spec.hidden_width, spec.hidden_depth)
     actor_tx, critic_tx = optimisers(spec)
     copy = lambda tree: jax.tree.map(jnp.array, tree)  # noqa: E731  targets start equal, own buffers
-    stats = None
-    if spec.simba_critics:
-        stats = ObsStats(jnp.float32(0.0), jnp.zeros(spec.obs_dim, jnp.float32), jnp.zeros(spec.obs_dim, jnp.float32))
     return LearnerState(actor, critic, copy(actor), copy(critic), actor_tx.init(actor),
-                        critic_tx.init(critic), key, jnp.int32(0), jnp.int32(0), stats)
-
-
-def add_to_obs_stats(stats: ObsStats, obs: jax.Array, n_new: jax.Array) -> ObsStats:
-    """The statistics with the first ``n_new`` rows of ``obs`` added (Chan et al.'s pairwise update)."""
-    rows = (jnp.arange(obs.shape[0]) < n_new)[:, None]
-    n = jnp.asarray(n_new, jnp.float32)
-    chunk_mean = jnp.where(rows, obs, 0.0).sum(axis=0) / jnp.maximum(n, 1.0)
-    chunk_m2 = jnp.where(rows, (obs - chunk_mean) ** 2, 0.0).sum(axis=0)
-    count = stats.count + n
-    delta = chunk_mean - stats.mean
-    share = n / jnp.maximum(count, 1.0)
-    return ObsStats(count, stats.mean + delta * share, stats.m2 + chunk_m2 + delta**2 * stats.count * share)
-
-
-def critic_obs(stats: ObsStats | None, obs: jax.Array) -> jax.Array:
-    """The observations as the critics see them: through the running statistics if there are any."""
-    if stats is None:
-        return obs
-    variance = jnp.where(stats.count > 0, stats.m2 / jnp.maximum(stats.count, 1.0), 1.0)
-    return (obs - stats.mean) * jax.lax.rsqrt(variance + 1e-8)
+                        critic_tx.init(critic), key, jnp.int32(0), jnp.int32(0))
 
 
 # -- the equations --------------------------------------------------------------------
@@ -145,11 +110,9 @@ def target_actions(spec: TD3Spec, actor_target: Params, next_obs: jax.Array, eps
     return jnp.clip(mu + noise, jnp.asarray(spec.action_low), jnp.asarray(spec.action_high))
 
 
-def td_targets(spec: TD3Spec, critic_target: Params, reward, terminal, next_obs, next_action,
-               obs_stats: ObsStats | None = None) -> jax.Array:
+def td_targets(spec: TD3Spec, critic_target: Params, reward, terminal, next_obs, next_action) -> jax.Array:
     """Eq. (2): y = r + gamma * (1 - terminal) * min_i Q_targ_i(s', a')."""
-    q_next = networks.twin_critic_apply(critic_target, critic_obs(obs_stats, next_obs), next_action,
-                                        spec.critic_layer_norm).min(axis=0)
+    q_next = networks.twin_critic_apply(critic_target, next_obs, next_action, spec.critic_layer_norm).min(axis=0)
     return reward + spec.gamma * (1.0 - terminal) * q_next
 
 
@@ -160,10 +123,10 @@ def critic_loss(critic: Params, obs, action, y, normalise: bool = False) -> tupl
     return ((q - y[None]) ** 2).mean(axis=1).sum(), q[0].mean()
 
 
-def actor_loss(spec: TD3Spec, actor: Params, critic: Params, obs, obs_stats: ObsStats | None = None) -> jax.Array:
+def actor_loss(spec: TD3Spec, actor: Params, critic: Params, obs) -> jax.Array:
     """Eq. (4): the actor ascends Q1(s, mu(s)); we descend its negative mean."""
     action = networks.actor_apply(actor, obs, jnp.asarray(spec.scale), jnp.asarray(spec.offset))
-    return -networks.single_critic_apply(critic, 0, critic_obs(obs_stats, obs), action, spec.critic_layer_norm).mean()
+    return -networks.single_critic_apply(critic, 0, obs, action, spec.critic_layer_norm).mean()
 
 
 def polyak(online: Params, target: Params, tau: float) -> Params:
@@ -178,11 +141,9 @@ def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, e
     ``eps``: the smoothing noise of eq. (1), drawn by ``smoothing_noise``."""
     _, critic_tx = optimisers(spec)
     next_action = target_actions(spec, state.actor_target, batch.next_obs, eps)
-    y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action,
-                   state.obs_stats)
+    y = td_targets(spec, state.critic_target, batch.reward, batch.terminal, batch.next_obs, next_action)
     (loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
-        state.critic, critic_obs(state.obs_stats, batch.obs), batch.action, jax.lax.stop_gradient(y),
-        spec.critic_layer_norm)
+        state.critic, batch.obs, batch.action, jax.lax.stop_gradient(y), spec.critic_layer_norm)
     updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
     critic = optax.apply_updates(state.critic, updates)
     return state._replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1), loss, q_mean
@@ -191,8 +152,7 @@ def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, e
 def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch):
     """Eq. (4) for the actor, then eqs. (5)-(6) for both targets."""
     actor_tx, _ = optimisers(spec)
-    loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs,
-                                                            state.obs_stats)
+    loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs)
     updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
     actor = optax.apply_updates(state.actor, updates)
     return state._replace(
@@ -250,8 +210,6 @@ def make_learn(spec: TD3Spec, max_updates: int):
 
     def learn(state, replay, chunk, n_new, n_groups):
         replay = replay_lib.add(replay, chunk, n_new)
-        if state.obs_stats is not None:
-            state = state._replace(obs_stats=add_to_obs_stats(state.obs_stats, chunk.obs, n_new))
         state, metrics = run_updates(spec, state, replay, n_groups, max_updates)
         return state, replay, metrics
 

@@ -22,16 +22,13 @@ def trained_state(rng, capacity=300, n=200, **algorithm):
                              rng.standard_normal(n).astype(np.float32), rng.standard_normal((n, 3)).astype(np.float32),
                              np.zeros(n, np.float32))
     replay = replay_lib.add(replay_lib.empty(capacity, 3, 1), chunk, n)
-    if state.obs_stats is not None:
-        state = state._replace(obs_stats=td3.add_to_obs_stats(state.obs_stats, chunk.obs, n))
     state, _ = td3.run_updates(spec, state, replay, 3, 8)
     return spec, state, replay
 
 
-@pytest.mark.parametrize("simba_critics", [False, True])
-def test_round_trip_restores_every_array(tmp_path, simba_critics):
+def test_round_trip_restores_every_array(tmp_path):
     rng = np.random.default_rng(0)
-    spec, state, replay = trained_state(rng, simba_critics=simba_critics)
+    spec, state, replay = trained_state(rng)
     loop = {"env_steps": 200, "numpy_rng": rng.bit_generator.state}
     arrays = {"actions": rng.standard_normal((7, 1)).astype(np.float32)}
     path = checkpoint.save(tmp_path / "c.safetensors", state, replay, loop, arrays)
@@ -39,7 +36,6 @@ def test_round_trip_restores_every_array(tmp_path, simba_critics):
     restored, restored_replay, restored_loop, restored_arrays = checkpoint.load(path, template, 300)
     np.testing.assert_array_equal(restored_arrays["actions"], arrays["actions"])
     assert len(jax.tree.leaves(state)) == len(jax.tree.leaves(restored)) == len(jax.tree.leaves(template))
-    assert (restored.obs_stats is not None) == simba_critics
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         assert np.asarray(a).dtype == np.asarray(b).dtype

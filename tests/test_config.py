@@ -145,17 +145,18 @@ def test_config_is_frozen_and_override_returns_a_new_one():
 @pytest.mark.parametrize("key, default, other", [
     ("env.reward_scale", 1.0, 5.0), ("env.obs_history", 1, 4), ("algorithm.keep_successes_every", 1, 5),
     ("algorithm.fork_model_width", 0, 256), ("algorithm.fork_fade_return", 300.0, 200.0), ("algorithm.n_step", 1, 3),
-    ("algorithm.reset_every", 0, 20_000),
+    ("algorithm.reset_every", 0, 20_000), ("algorithm.simba_critics", False, True), ("algorithm.simba_critics", False, 0),
     ("noise.beta", 0.0, 1.0)])
 def test_a_removed_switch_loads_at_its_old_default_and_is_refused_otherwise(tmp_path, key, default, other):
     """Config files written before a switch was removed carry it at its default: they still load,
     to the same config; any other value names the key and what to do."""
     section, name = key.split(".")
+    toml = lambda v: str(v).lower() if isinstance(v, bool) else repr(v)  # noqa: E731
     path = tmp_path / "old.toml"
-    path.write_text(f"[{section}]\n{name} = {default!r}\n".replace("True", "true"))
+    path.write_text(f"[{section}]\n{name} = {toml(default)}\n")
     assert TD3Config.from_toml(path) == TD3Config()
-    path.write_text(f"[{section}]\n{name} = {other!r}\n")
-    with pytest.raises(ConfigError, match=f"'{key}' was removed from td3walker .*set it to {default!r}, got {other!r}"):
+    path.write_text(f"[{section}]\n{name} = {toml(other)}\n")
+    with pytest.raises(ConfigError, match=f"'{key}' was removed from td3walker .*set it to {toml(default)}, got {toml(other)}"):
         TD3Config.from_toml(path)
     with pytest.raises(ConfigError, match=f"'{key}' was removed"):
         TD3Config().override(key, other)

@@ -108,17 +108,6 @@ def test_resume_can_extend_the_budget(tmp_path):
     assert raw.count(b"\n") > 2 and raw.count(b"\r\n") == raw.count(b"\n")
 
 
-def test_simba_critics_resume_exactly(tmp_path):
-    """The SimBa critics' running statistics come back as in a straight run."""
-    settings = config().override("algorithm.simba_critics", True)
-    td3walker.train(settings.override("training.total_steps", 2500), tmp_path / "straight", tensorboard=False)
-    td3walker.train(settings.override("training.total_steps", 1200), tmp_path / "resumed", tensorboard=False)
-    td3walker.resume(tmp_path / "resumed", total_steps=2500, tensorboard=False)
-    assert_same_arrays(tmp_path / "straight", tmp_path / "resumed")
-    arrays, _ = read_checkpoint(tmp_path / "straight")
-    assert arrays["learner.obs_stats.count"] == 2500 and "learner.critic['blocks'][0]['norm']['scale']" in arrays
-
-
 def test_resume_bad_input(tmp_path, capsys):
     with pytest.raises(CheckpointError, match="not a run directory"):
         td3walker.resume(tmp_path)
@@ -347,7 +336,7 @@ def test_branch_bad_input(tmp_path, capsys):
                     tensorboard=False)
     changed = {"env.id": "MountainCarContinuous-v0", "algorithm.hidden_width": 64, "algorithm.hidden_depth": 3,
                "algorithm.replay_size": 20_000, "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0,
-               "training.seed": 5, "algorithm.critic_layer_norm": True, "algorithm.simba_critics": True}
+               "training.seed": 5, "algorithm.critic_layer_norm": True}
     assert sorted(changed) == sorted(BRANCH_FIXED)
     for key, value in changed.items():
         with pytest.raises(TD3WalkerError, match=f"cannot change {key} "):

@@ -24,7 +24,7 @@ def make_spec(**kw):
 def test_spec_takes_every_hyperparameter_from_the_config_by_name():
     algorithm = AlgorithmConfig(gamma=0.9, tau=0.02, actor_lr=3e-4, critic_lr=2e-3, batch_size=64, target_noise=0.3,
                                 target_noise_clip=0.4, policy_delay=3, hidden_width=17, hidden_depth=3,
-                                critic_layer_norm=True, simba_critics=True)
+                                critic_layer_norm=True)
     spec = td3.TD3Spec.from_config(algorithm, OBS, ACT, LOW, HIGH)
     names = [f.name for f in dataclasses.fields(td3.TD3Spec)
              if f.name not in ("obs_dim", "act_dim", "action_low", "action_high")]
@@ -383,84 +383,9 @@ def test_critic_update_is_eqs_1_to_3_on_the_target_networks(state, rng, normalis
     np.testing.assert_allclose(q1_mean, q[0].mean(), rtol=1e-5, atol=1e-6)
 
 
-def np_simba(params, x):
-    """A SimBa critic in float64 numpy: embedding, residual blocks on layer-normed inputs, layer norm, output."""
-    f = lambda a: np.float64(np.asarray(a))  # noqa: E731
-    norm = lambda z, n: np_layer_norm(z) * f(n["scale"]) + f(n["shift"])  # noqa: E731
-    x = x @ f(params["embed"]["w"]) + f(params["embed"]["b"])
-    for block in params["blocks"]:
-        up, down = block["layers"]
-        x = x + np.maximum(norm(x, block["norm"]) @ f(up["w"]) + f(up["b"]), 0) @ f(down["w"]) + f(down["b"])
-    return (norm(x, params["norm"]) @ f(params["out"]["w"]) + f(params["out"]["b"]))[:, 0]
-
-
-def simba_i(critic, i):
-    return jax.tree.map(lambda leaf: np.asarray(leaf[i]), critic)
-
-
-def test_simba_critics_are_two_residual_networks_on_normalised_observations_in_eqs_2_to_4(rng):
-    """algorithm.simba_critics: each critic is SimBa's network (hidden_depth blocks, 4x as wide inside,
-    learned layer norms), its observations (not its actions, nor the actor's) through the running
-    statistics, in eq. (2)'s target, eq. (3)'s loss and eq. (4)'s Q1."""
-    spec = make_spec(simba_critics=True, hidden_depth=2)
-    state = td3.init(spec, jax.random.PRNGKey(3))
-    state = state._replace(critic=apart(state.critic, rng), critic_target=apart(state.critic_target, rng))
-    one = simba_i(state.critic, 0)
-    assert len(one["blocks"]) == 2 and one["blocks"][0]["layers"][0]["w"].shape == (WIDTH, 4 * WIDTH)
-    stored = (rng.standard_normal((300, OBS)) * 4 + 2).astype(np.float32)
-    stats = td3.add_to_obs_stats(state.obs_stats, jnp.asarray(stored[:200]), 200)
-    padded = np.concatenate([stored[200:], np.full((20, OBS), 1e6, np.float32)])  # rows past n_new are not counted
-    stats = td3.add_to_obs_stats(stats, jnp.asarray(padded), 100)
-    np.testing.assert_allclose(stats.mean, stored.mean(axis=0), rtol=1e-5)
-    np.testing.assert_allclose(stats.m2 / stats.count, stored.var(axis=0), rtol=1e-4)
-    obs = rng.standard_normal((BATCH, OBS)).astype(np.float32) * 3
-    seen = (obs - stored.mean(axis=0)) / np.sqrt(stored.var(axis=0) + 1e-8)
-    act = rng.uniform(LOW, HIGH, (BATCH, ACT)).astype(np.float32)
-    q = [np_simba(simba_i(state.critic, i), np.concatenate([seen, act], axis=1)) for i in range(2)]
-    q_target = [np_simba(simba_i(state.critic_target, i), np.concatenate([seen, act], axis=1)) for i in range(2)]
-    reward = rng.standard_normal(BATCH).astype(np.float32)
-    terminal = (rng.random(BATCH) < 0.3).astype(np.float32)
-
-    got = np.asarray(td3.td_targets(spec, state.critic_target, reward, terminal, obs, act, stats))
-    np.testing.assert_allclose(got, reward + spec.gamma * (1 - terminal) * np.minimum(*q_target), rtol=1e-4, atol=1e-4)
-    y = rng.standard_normal(BATCH).astype(np.float32)
-    loss, _ = td3.critic_loss(state.critic, td3.critic_obs(stats, obs), act, y)
-    np.testing.assert_allclose(loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-4)
-    mu = np_actor(to_np(state.actor), obs)  # the actor sees the raw observations
-    expected = -np_simba(one, np.concatenate([seen, mu], axis=1)).mean()
-    np.testing.assert_allclose(td3.actor_loss(spec, state.actor, state.critic, obs, stats), expected, rtol=1e-4, atol=1e-5)
-
-    # and the updates take the state's statistics: eq. (3)'s loss on a batch, eq. (4)'s on the same
-    state = state._replace(obs_stats=stats)
-    next_obs = rng.standard_normal((BATCH, OBS)).astype(np.float32) * 3
-    batch = replay_lib.Batch(obs, act, reward, next_obs, terminal)
-    eps = (rng.standard_normal((BATCH, ACT)) * 0.2).astype(np.float32)
-    _, loss, _ = td3.critic_update(spec, state, batch, eps)
-    next_act = np.asarray(td3.target_actions(spec, state.actor_target, next_obs, eps))  # from the raw s'
-    next_seen = (next_obs - stored.mean(axis=0)) / np.sqrt(stored.var(axis=0) + 1e-8)
-    y = reward + spec.gamma * (1 - terminal) * np.minimum(
-        *[np_simba(simba_i(state.critic_target, i), np.concatenate([next_seen, next_act], axis=1)) for i in range(2)])
-    np.testing.assert_allclose(loss, sum(np.mean((qi - y) ** 2) for qi in q), rtol=1e-4)
-    _, actor_loss_value = td3.actor_and_target_update(spec, state, batch)
-    np.testing.assert_allclose(actor_loss_value, expected, rtol=1e-4, atol=1e-5)
-
-
 def test_initialisations_are_the_references():
-    """The MLPs as PyTorch's Linear (uniform in +-1/sqrt(fan_in)), as the reference TD3; SimBa's critics
-    as SimBa's code (orthogonal embedding and output, He-normal blocks, zero biases, unit layer norms)."""
+    """The MLPs as PyTorch's Linear (uniform in +-1/sqrt(fan_in)), as the reference TD3."""
     for layer in networks.init_mlp(jax.random.PRNGKey(0), [OBS, 64, ACT]):
         bound = 1 / np.sqrt(layer["w"].shape[0])
         for leaf in (layer["w"], layer["b"]):
             assert np.abs(leaf).max() <= bound and np.abs(leaf).max() > 0.9 * bound
-    simba = networks.init_simba(jax.random.PRNGKey(1), OBS + ACT, 64, 2)
-    embed, out = np.asarray(simba["embed"]["w"]), np.asarray(simba["out"]["w"])
-    np.testing.assert_allclose(embed @ embed.T, np.eye(OBS + ACT), atol=1e-5)  # orthonormal rows (8 < 64)
-    np.testing.assert_allclose(out.T @ out, [[1.0]], atol=1e-5)
-    for block in simba["blocks"]:
-        for layer in block["layers"]:
-            w = np.asarray(layer["w"])
-            assert abs(w.std() / np.sqrt(2 / w.shape[0]) - 1) < 0.1  # He normal
-        np.testing.assert_array_equal(block["norm"]["scale"], 1.0)
-        np.testing.assert_array_equal(block["norm"]["shift"], 0.0)
-    for bias in [simba["embed"]["b"], simba["out"]["b"]] + [l["b"] for b in simba["blocks"] for l in b["layers"]]:
-        np.testing.assert_array_equal(bias, 0.0)

@@ -38,11 +38,8 @@ def test_chunked_loop_does_exactly_the_configured_updates(tmp_path, updates_per_
     assert result.episodes == 5  # Pendulum: 200-step episodes
 
 
-@pytest.mark.parametrize("critics", ["mlp", "simba"])
-def test_learns_pendulum(tmp_path, critics):
+def test_learns_pendulum(tmp_path):
     config = pendulum_config()
-    if critics == "simba":  # one SimBa block (and one hidden layer in the actor)
-        config = config.override("algorithm.simba_critics", True).override("algorithm.hidden_depth", 1)
     result = td3walker.train(config, tmp_path / "run", tensorboard=False)
     final = td3walker.evaluate(result.policy_path, "Pendulum-v1", episodes=5, seed=100)
     assert final.mean > -400, f"Pendulum mean return {final.mean:.0f} after 8000 steps"
