@@ -18,7 +18,7 @@ import re
 import sys
 from pathlib import Path
 
-from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, validation_rules
+from td3walker.config import DEFAULT_PRESET, DESCRIPTIONS, REMOVED_KEYS, TD3Config, env_id_of, validation_rules
 from td3walker.errors import TD3WalkerError
 from td3walker.logs import read_run
 from td3walker.reports import default_thresholds, milestones, table
@@ -230,7 +230,7 @@ def seeds_table(folder: Path, source: str, alone: Path | None = None) -> str:
     alone_runs = _runs_by_seed(alone) if alone else {}
     for _, seed, run_dir in sweep_runs(folder):
         episodes, evals = read_run(run_dir)
-        thresholds = thresholds or default_thresholds(TD3Config.from_toml(run_dir / "config.toml").env.id)
+        thresholds = thresholds or default_thresholds(env_id_of(run_dir / "config.toml"))
         found = milestones(evals, thresholds, episodes)
         fresh_file = run_dir / FRESH
         fresh = json.loads(fresh_file.read_text()) if fresh_file.is_file() else None

@@ -169,16 +169,7 @@ class TD3Config:
 
     @classmethod
     def from_toml(cls, path: str | Path, base: TD3Config | None = None) -> TD3Config:
-        path = Path(path)
-        if path.is_dir():
-            raise ConfigError(f"config file {path} is a directory; give a .toml file")
-        if not path.is_file():
-            raise ConfigError(f"config file not found: {path}")
-        try:
-            data = tomllib.loads(path.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-        return cls.from_dict(data, base, source=str(path))
+        return cls.from_dict(read_toml_file(path), base, source=str(path))
 
     @classmethod
     def preset(cls, name: str) -> TD3Config:
@@ -258,6 +249,28 @@ def validation_rules() -> dict[str, list[str]]:
     rules: dict[str, list[str]] = {}
     validate(TD3Config(), check=lambda ok, key, rule, value: rules.setdefault(key, []).append(rule))
     return rules
+
+
+def read_toml_file(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config file {path} is a directory; give a .toml file")
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+
+
+def env_id_of(path: str | Path) -> str:
+    """The task a config file names, read without building its config: a run trained with a switch
+    since removed (its file refused by from_toml) still tells which task it trained, for its reports."""
+    env = read_toml_file(path).get("env", {})
+    env_id = env.get("id", EnvConfig.id) if isinstance(env, dict) else None
+    if not isinstance(env_id, str):
+        raise ConfigError(f"{path}: 'env.id' must be a string, got {env_id!r}")
+    return env_id
 
 
 def preset_names() -> list[str]:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from td3walker.config import TD3Config
+from td3walker.config import env_id_of
 from td3walker.errors import TD3WalkerError
 from td3walker.logs import is_run_dir, read_run
 from td3walker.reports import solved_score
@@ -34,7 +34,7 @@ def run_dirs_to_plot(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
 
 def solved_scores(run_dirs: list[str | Path]) -> list[float]:
     """The solved scores of the runs' tasks (those with a config.toml and a score that counts as solved)."""
-    ids = {TD3Config.from_toml(Path(d) / "config.toml").env.id for d in run_dirs if (Path(d) / "config.toml").is_file()}
+    ids = {env_id_of(Path(d) / "config.toml") for d in run_dirs if (Path(d) / "config.toml").is_file()}
     return sorted({score for score in map(solved_score, ids) if score is not None})
 
 

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from td3walker.config import TD3Config
+from td3walker.config import TD3Config, env_id_of
 from td3walker.errors import TD3WalkerError
 from td3walker.evaluate import run_episodes, training_eval_seed
 from td3walker.files import write_text
@@ -94,16 +94,16 @@ def report_run(run_dir: str | Path, thresholds=None, snapshots: bool = False) ->
     episodes, evals = read_run(run_dir)
     if not (run_dir / "config.toml").is_file():
         raise TD3WalkerError(f"{run_dir} is not a run directory (no config.toml)")
-    config = TD3Config.from_toml(run_dir / "config.toml")
-    thresholds = thresholds or default_thresholds(config.env.id)
+    env_id = env_id_of(run_dir / "config.toml")
+    thresholds = thresholds or default_thresholds(env_id)
     if not thresholds:
-        raise TD3WalkerError(f"{run_dir} trained '{config.env.id}', which has no default threshold: give --threshold")
+        raise TD3WalkerError(f"{run_dir} trained '{env_id}', which has no default threshold: give --threshold")
     best = max(evals, key=lambda r: r["mean"]) if evals else None
-    report = RunReport(run_dir, config.env.id, int(episodes[-1]["env_steps"]) if episodes else 0, len(evals),
+    report = RunReport(run_dir, env_id, int(episodes[-1]["env_steps"]) if episodes else 0, len(evals),
                        best["mean"] if best else None, int(best["env_steps"]) if best else None,
                        evals[-1]["mean"] if evals else None, milestones(evals, thresholds, episodes))
     if snapshots:
-        rows = evaluate_snapshots(run_dir, config)
+        rows = evaluate_snapshots(run_dir, TD3Config.from_toml(run_dir / "config.toml"))
         for row in rows:  # when its score would have been known, had the run stopped to evaluate it
             row["known_seconds"] = row["run_seconds"] + row["eval_seconds"]
         report = dataclasses.replace(report, snapshot_milestones=milestones(rows, thresholds, episodes,

@@ -13,7 +13,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from td3walker.config import TD3Config
+from td3walker.config import env_id_of
 from td3walker.errors import TD3WalkerError
 from td3walker.logs import is_run_dir, read_run
 from td3walker.reports import milestones, solved_score, table
@@ -87,7 +87,7 @@ def _sweep_order(folder: Path) -> list[str]:
 def run_row(variant: str, seed: int, run_dir: Path, threshold: float | None) -> RunRow:
     episodes, evals = read_run(run_dir)
     if threshold is None:
-        env_id = TD3Config.from_toml(run_dir / "config.toml").env.id
+        env_id = env_id_of(run_dir / "config.toml")
         threshold = solved_score(env_id)
         if threshold is None:
             raise TD3WalkerError(f"{run_dir} trained '{env_id}', which has no score that counts as solved: "

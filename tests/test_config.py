@@ -181,3 +181,23 @@ def test_validation_rules_are_the_rules_validate_applies():
     assert rules["noise.schedule"] == ["one of constant, linear, exponential"]
     with pytest.raises(ConfigError, match=r"'algorithm.tau' must be in \(0, 1\], got 0.0"):
         TD3Config().override("algorithm.tau", 0.0)
+
+
+def test_a_run_trained_with_a_removed_switch_still_tells_its_task(tmp_path):
+    """Reports need only the task: a run's file that sets a removed switch is refused whole, its env.id still read."""
+    from td3walker.config import env_id_of
+
+    path = tmp_path / "config.toml"
+    path.write_text('[env]\nid = "Pendulum-v1"\n[algorithm]\nsimba_critics = true\n')
+    with pytest.raises(ConfigError, match="'algorithm.simba_critics' was removed"):
+        TD3Config.from_toml(path)
+    assert env_id_of(path) == "Pendulum-v1"
+    path.write_text("[algorithm]\ntau = 0.01\n")
+    assert env_id_of(path) == TD3Config().env.id  # the default task, as from_toml reads it
+    for text, error in (('env = "x"\n', "'env.id' must be a string"), ("[env]\nid = 3\n", "'env.id' must be a string"),
+                        ("[env\n", "not valid TOML")):
+        path.write_text(text)
+        with pytest.raises(ConfigError, match=error):
+            env_id_of(path)
+    with pytest.raises(ConfigError, match="not found"):
+        env_id_of(tmp_path / "none.toml")

@@ -108,3 +108,15 @@ def test_the_screen_table_pairs_each_candidate_with_the_presets_runs_of_the_same
                             for path in (run, baseline / f"fast-ln-b128-utd3-fall-10-seed{seed}"))
             assert [dict(r, wall_seconds=0) for r in mine if r["env_steps"] <= every] == \
                 [dict(r, wall_seconds=0) for r in theirs if r["env_steps"] <= every]
+
+
+def test_runs_trained_with_switches_since_removed_still_report_and_plot(capsys, tmp_path):
+    """The screen's resets and SimBa runs set keys now refused: `report` and `plot` still find their task."""
+    from td3walker.cli import main
+
+    folder = load_tables().SCREEN_TABLES["fast-candidates"][0]
+    runs = [str(folder / f"{variant}-seed20") for variant in ("fast-resets-20k", "fast-simba")]
+    assert main(["report", *runs]) == 0
+    assert "best 315.4 at 40,000" in capsys.readouterr().out  # SimBa's run
+    assert main(["plot", *runs, "--out", str(tmp_path / "curves.png")]) == 0
+    assert (tmp_path / "curves.png").stat().st_size > 0
