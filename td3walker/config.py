@@ -252,6 +252,7 @@ def validation_rules() -> dict[str, list[str]]:
 
 
 def read_toml_file(path: str | Path) -> dict[str, Any]:
+    """A config file's TOML as a dict, or one ConfigError line saying what is wrong with the file."""
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"config file {path} is a directory; give a .toml file")
