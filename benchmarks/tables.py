@@ -98,7 +98,7 @@ PRESETS = [
     ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
      "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; seed 3 (new), 2 hours alone on a "
      "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seed 4 (new), alone on it (2.49M): 293.1, "
-     "8% falls; seed 5 not yet run"),
+     "8% falls; seed 5 (new), alone on it (2.51M): 278.4, 11% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-200k average"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
