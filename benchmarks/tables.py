@@ -270,7 +270,7 @@ def screen_table(folder: Path, baseline: Path, budget: int, threshold: float, va
     steps, their median (a seed that never got there counting as later than any), and how many of the
     evaluations after each first one held the threshold."""
     seeds = sweep_copy(folder)["seeds"]  # every seed, run or not
-    found = {(variant, seed): run_dir for variant, seed, run_dir in sweep_runs(folder)}
+    found = {(variant, seed): run_dir for variant, seed, run_dir in sweep_runs(folder, list(variants))}
     runs = {"the preset": {seed: run_dir for _, seed, run_dir in sweep_runs(baseline)}}
     runs.update({f"`{variant}`": {seed: found[variant, seed] for seed in seeds if (variant, seed) in found}
                  for variant in variants})
