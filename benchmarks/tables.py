@@ -60,9 +60,8 @@ SEED_TABLES = {
                             "`td3walker sweep benchmarks/sweeps/hardcore-seeds.toml --jobs 1`, alone, 2026-12-18", None),
 }
 # each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
-# (the candidates' runs, the preset's runs of the same seeds, the budget in env steps, the threshold, the command)
-# a screen's runs, the preset's runs of its seeds, its budget, threshold, variants (the sweep file's first version
-# had all four; today's has the ones still screened) and source
+# (the candidates' runs, the preset's runs of the same seeds, the budget in env steps, the threshold, the
+# variants shown (their runs, whether or not today's sweep file still lists them), the command)
 SCREEN_TABLES = {
     "fast-candidates": (SWEEP_RUNS / "fast-candidates", SWEEP_RUNS / "walker-fast-seeds", 60_000, 300.0,
                         ("fast-resets-20k", "fast-utd6-resets-20k", "fast-utd6", "fast-simba"),
@@ -98,7 +97,7 @@ PRESETS = [
     ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
      "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; seed 3 (new), 2 hours alone on a "
      "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seed 4 (new), alone on it (2.49M): 293.1, "
-     "8% falls; seed 5 (new), alone on it (2.51M): 278.4, 11% falls"),
+     "8% falls; seed 5 (new), on it (2.51M): 278.4, 11% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-200k average"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
