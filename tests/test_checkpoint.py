@@ -15,8 +15,8 @@ def pendulum_spec(**algorithm):
     return td3.TD3Spec.from_config(AlgorithmConfig(**algorithm), 3, 1, (-2.0,), (2.0,))
 
 
-def trained_state(rng, capacity=300, n=200, **algorithm):
-    spec = pendulum_spec(hidden_width=8, batch_size=16, **algorithm)
+def trained_state(rng, capacity=300, n=200):
+    spec = pendulum_spec(hidden_width=8, batch_size=16)
     state = td3.init(spec, jax.random.PRNGKey(0))
     chunk = replay_lib.Batch(rng.standard_normal((n, 3)).astype(np.float32), rng.uniform(-2, 2, (n, 1)).astype(np.float32),
                              rng.standard_normal(n).astype(np.float32), rng.standard_normal((n, 3)).astype(np.float32),

@@ -39,8 +39,7 @@ def test_chunked_loop_does_exactly_the_configured_updates(tmp_path, updates_per_
 
 
 def test_learns_pendulum(tmp_path):
-    config = pendulum_config()
-    result = td3walker.train(config, tmp_path / "run", tensorboard=False)
+    result = td3walker.train(pendulum_config(), tmp_path / "run", tensorboard=False)
     final = td3walker.evaluate(result.policy_path, "Pendulum-v1", episodes=5, seed=100)
     assert final.mean > -400, f"Pendulum mean return {final.mean:.0f} after 8000 steps"
     evals = read_csv(tmp_path / "run" / "evaluations.csv")
