@@ -121,23 +121,36 @@ def env_step_seconds(n: int = 5000) -> float:
     return (time.perf_counter() - start) / n
 
 
-def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 20, chunk: int = 64,
-                             layer_norm: bool = False) -> tuple[float, float]:
-    """Seconds per td3walker update (chunks of `chunk` updates) and XLA's FLOP count of one update."""
+def _spec_and_state(width: int, batch_size: int, layer_norm: bool):
     import jax
 
-    from td3walker import replay as replay_lib
     from td3walker import td3
     from td3walker.config import AlgorithmConfig
 
     algorithm = AlgorithmConfig(hidden_width=width, batch_size=batch_size, critic_layer_norm=layer_norm)
     spec = td3.TD3Spec.from_config(algorithm, 24, 4, (-1.0,) * 4, (1.0,) * 4)
-    state = td3.init(spec, jax.random.PRNGKey(0))
+    return spec, td3.init(spec, jax.random.PRNGKey(0))
+
+
+def _random_batch(n: int, rng: np.random.Generator):
+    from td3walker import replay as replay_lib
+
+    return replay_lib.Batch(rng.standard_normal((n, 24), np.float32), rng.uniform(-1, 1, (n, 4)).astype(np.float32),
+                            rng.standard_normal(n).astype(np.float32), rng.standard_normal((n, 24), np.float32),
+                            np.zeros(n, np.float32))
+
+
+def update_seconds(width: int, batch_size: int = 256, n_chunks: int = 20, chunk: int = 64,
+                   layer_norm: bool = False) -> float:
+    """Seconds per td3walker update, timed over chunks of `chunk` updates on a 1M buffer."""
+    import jax
+
+    from td3walker import replay as replay_lib
+    from td3walker import td3
+
+    spec, state = _spec_and_state(width, batch_size, layer_norm)
     replay = replay_lib.empty(COMMON["buffer_size"], 24, 4)
-    rng = np.random.default_rng(0)
-    data = replay_lib.Batch(rng.standard_normal((chunk, 24), np.float32), rng.uniform(-1, 1, (chunk, 4)).astype(np.float32),
-                            rng.standard_normal(chunk).astype(np.float32), rng.standard_normal((chunk, 24), np.float32),
-                            np.zeros(chunk, np.float32))
+    data = _random_batch(chunk, np.random.default_rng(0))
     learn = td3.make_learn(spec, chunk)
     for _ in range(20):  # fill a little, and compile
         state, replay, metrics = learn(state, replay, data, chunk, 0)
@@ -148,9 +161,17 @@ def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 
     for _ in range(n_chunks):
         state, replay, metrics = learn(state, replay, data, chunk, groups)
     jax.block_until_ready(metrics)
-    seconds = (time.perf_counter() - start) / (n_chunks * groups * spec.policy_delay)
+    return (time.perf_counter() - start) / (n_chunks * groups * spec.policy_delay)
 
-    batch = replay_lib.sample(replay, jax.random.PRNGKey(1), spec.batch_size)
+
+def update_flops(width: int, batch_size: int = 256, layer_norm: bool = False) -> float:
+    """XLA's FLOP count of one td3walker update: a critic update and 1/policy_delay of an actor update."""
+    import jax
+
+    from td3walker import td3
+
+    spec, state = _spec_and_state(width, batch_size, layer_norm)
+    batch = _random_batch(spec.batch_size, np.random.default_rng(1))
 
     def flops_of(fn, *args) -> float:
         cost = jax.jit(fn).lower(*args).compile().cost_analysis()
@@ -159,8 +180,7 @@ def update_seconds_and_flops(width: int, batch_size: int = 256, n_chunks: int = 
     eps = td3.smoothing_noise(spec, jax.random.PRNGKey(2), (spec.batch_size, spec.act_dim))
     critic = flops_of(lambda s, b, e: td3.critic_update(spec, s, b, e), state, batch, eps)
     actor = flops_of(lambda s, b: td3.actor_and_target_update(spec, s, b), state, batch)
-    flops = critic + actor / spec.policy_delay
-    return seconds, flops
+    return critic + actor / spec.policy_delay
 
 
 def matmul_rate(n: int, k: int, repeats: int) -> float:
@@ -217,8 +237,8 @@ def main() -> None:
         for peer in args.peers:
             row[peer] = peer_speed(peer, width, batch, args.learning_starts, args.warmup, args.steps,
                                    args.learner_threads)
-        row["update_ms"], flops = update_seconds_and_flops(width, batch, layer_norm=args.critic_layer_norm)
-        row["update_ms"] *= 1e3
+        row["update_ms"] = update_seconds(width, batch, layer_norm=args.critic_layer_norm) * 1e3
+        flops = update_flops(width, batch, layer_norm=args.critic_layer_norm)
         small = matmul_rate(batch, width, 200)
         row["mflop"] = flops / 1e6
         row["floor_big_ms"] = flops / big * 1e3

@@ -24,10 +24,9 @@ def throughput():
 
 @pytest.mark.slow
 def test_throughput_times_an_update_and_counts_its_flops(throughput):
-    small_seconds, small_flops = throughput.update_seconds_and_flops(8, n_chunks=1, chunk=4)
-    _, wide_flops = throughput.update_seconds_and_flops(16, n_chunks=1, chunk=4)
-    _, half_batch_flops = throughput.update_seconds_and_flops(8, batch_size=128, n_chunks=1, chunk=4)
-    assert small_seconds > 0
+    assert throughput.update_seconds(8, n_chunks=1, chunk=4) > 0
+    small_flops, wide_flops, half_batch_flops = (throughput.update_flops(8), throughput.update_flops(16),
+                                                 throughput.update_flops(8, batch_size=128))
     assert 0 < small_flops < wide_flops
     assert 0.4 * small_flops < half_batch_flops < 0.6 * small_flops  # an update's work scales with its batch
 

@@ -1,7 +1,11 @@
-"""The compile cache: a second run loads the learner JAX compiled for the first, and learns the same."""
+"""The compile cache: a second run loads the learner JAX compiled for the first, and learns the same.
+Where the cache is kept (or why not) is decided before any compile, so those tests compile one
+small program in place of a training run (``probe``)."""
+
+import math
+import os
 
 import pytest
-import os
 import subprocess
 import sys
 
@@ -23,18 +27,46 @@ td3walker.train(config, sys.argv[1], tensorboard=False)
 print(len(hits))
 """
 
+# what the learner does before its first compile (compile_cache.enable), then one small compile
+PROBE = """
+import jax, jax.numpy as jnp
+from td3walker import compile_cache
+compile_cache.enable()
+def doubled_tanh(x):
+    return jnp.tanh(x) * 2.0
+print(float(jax.jit(doubled_tanh)(jnp.ones(3)).sum()))
+"""
 
-def train(run_dir, **env):
+
+def python(script, *args, **env):
     environment = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "TD3WALKER_COMPILE_CACHE")}
     environment.update(JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", **env)  # cache even quick compiles
-    out = subprocess.run([sys.executable, "-c", TRAIN, str(run_dir)], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True, text=True,
                          env=environment)
     assert out.returncode == 0, out.stderr
-    return int(out.stdout.split()[-1]), out.stderr
+    return out.stdout, out.stderr
+
+
+def train(run_dir, **env):
+    """A tiny Pendulum run in a fresh process: (cache hits, stderr)."""
+    stdout, stderr = python(TRAIN, run_dir, **env)
+    return int(stdout.split()[-1]), stderr
+
+
+def probe(**env):
+    """The compile-cache set-up and one compile in a fresh process: stderr. It went on, cache or not."""
+    stdout, stderr = python(PROBE, **env)
+    assert abs(float(stdout.split()[-1]) - 6 * math.tanh(1.0)) < 1e-5  # computed, with a cache or without
+    return stderr
+
+
+def programs(cache, prefix="jit_doubled_tanh"):
+    """The compiled programs of one jitted function kept in ``cache`` (the probe's, by default)."""
+    return [name for name in os.listdir(cache) if name.startswith(prefix) and name.endswith("-cache")]
 
 
 def learner_programs(cache):
-    return [name for name in os.listdir(cache) if name.startswith("jit_learn") and name.endswith("-cache")]
+    return programs(cache, "jit_learn")
 
 
 @pytest.mark.slow
@@ -54,20 +86,17 @@ def test_a_second_run_loads_the_compiled_learner_and_trains_bit_for_bit_the_same
 @pytest.mark.slow
 def test_off_keeps_no_cache_and_a_directory_that_cannot_be_made_is_named_in_a_warning(tmp_path):
     home = tmp_path / "home"
-    hits, _ = train(tmp_path / "off", TD3WALKER_COMPILE_CACHE="off", HOME=str(home), XDG_CACHE_HOME="")
-    assert hits == 0 and not home.exists()
+    probe(TD3WALKER_COMPILE_CACHE="off", HOME=str(home), XDG_CACHE_HOME="")
+    assert not home.exists()
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    hits, stderr = train(tmp_path / "bad", TD3WALKER_COMPILE_CACHE=str(blocker / "cache"))
-    assert hits == 0
+    stderr = probe(TD3WALKER_COMPILE_CACHE=str(blocker / "cache"))
     assert f"TD3WALKER_COMPILE_CACHE={blocker / 'cache'}: cannot keep compiled programs in {blocker / 'cache'}" in stderr
-    assert (tmp_path / "bad" / "policy.safetensors").exists()  # the run went on without a cache
 
 
 @pytest.mark.slow
 def test_the_default_directory_is_in_the_users_cache_and_jaxs_own_setting_wins(tmp_path):
-    train(tmp_path / "default", XDG_CACHE_HOME=str(tmp_path / "xdg"))
-    assert len(learner_programs(tmp_path / "xdg" / "td3walker" / "xla")) == 1
-    train(tmp_path / "jax", JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax-cache"),
-          TD3WALKER_COMPILE_CACHE=str(tmp_path / "ours"))
-    assert len(learner_programs(tmp_path / "jax-cache")) == 1 and not (tmp_path / "ours").exists()
+    probe(XDG_CACHE_HOME=str(tmp_path / "xdg"))
+    assert len(programs(tmp_path / "xdg" / "td3walker" / "xla")) == 1
+    probe(JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax-cache"), TD3WALKER_COMPILE_CACHE=str(tmp_path / "ours"))
+    assert len(programs(tmp_path / "jax-cache")) == 1 and not (tmp_path / "ours").exists()

@@ -211,17 +211,16 @@ def test_a_run_stopped_before_its_first_checkpoint_says_what_to_do_and_restarts(
 def test_the_compile_cache_needs_a_home_and_refuses_a_directory_others_can_write(tmp_path):
     from pathlib import Path
 
-    from test_compile_cache import learner_programs, train
+    from test_compile_cache import programs, probe
 
     had_root_cache = Path("/.cache/td3walker").exists()
-    hits, stderr = train(tmp_path / "homeless", HOME="", XDG_CACHE_HOME="")
-    assert hits == 0 and "the compile cache: no home directory" in stderr
+    stderr = probe(HOME="", XDG_CACHE_HOME="")
+    assert "the compile cache: no home directory" in stderr
     assert "TD3WALKER_COMPILE_CACHE=:" not in stderr and "TD3WALKER_COMPILE_CACHE:" not in stderr  # not set: not the cause
     assert had_root_cache or not Path("/.cache/td3walker").exists()
     loose = tmp_path / "loose"
     loose.mkdir()
     loose.chmod(0o777)
-    hits, stderr = train(tmp_path / "loose-run", TD3WALKER_COMPILE_CACHE=str(loose))
+    stderr = probe(TD3WALKER_COMPILE_CACHE=str(loose))
     assert f"TD3WALKER_COMPILE_CACHE={loose}: not using {loose}, since {loose} is writable by every user" in stderr
-    assert hits == 0 and not learner_programs(loose)
-    assert (tmp_path / "loose-run" / "policy.safetensors").exists()  # the run went on without a cache
+    assert not programs(loose)  # computed without a cache
