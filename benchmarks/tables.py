@@ -40,7 +40,7 @@ SWEEP_TABLES = {
     "v3-presets": (RUNS, ["walker", "walker-fast-ema", "walker-tau-0.05-decay-60k", "fast-ln-b128-utd3-fall-10"], 300.0,
                    "`benchmarks/learning.py` (retired; its variants are now the sweep files "
                    "benchmarks/sweeps/v3-candidates-300k.toml, fast-screens-50k.toml and fast-screens-60k.toml)"),
-    "lunar": (RUNS, ["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise"], 200.0,
+    "lunar": (RUNS, ["lunar", "lunar-fall100", "lunar-all-terminal", "lunar-constant-noise", "lunar-baseline"], 200.0,
               "benchmarks/sweeps/lunar.toml"),
     "walker-fast-seeds": (SWEEP_RUNS / "walker-fast-seeds", ["fast-ln-b128-utd3-fall-10"], 300.0,
                           "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18"),
