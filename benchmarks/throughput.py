@@ -215,6 +215,9 @@ def main() -> None:
         parser.error("--widths and --batch-sizes must be positive integers")
     if args.learner_threads < 0:
         parser.error("--learner-threads must be >= 0 (0: one per core)")
+    if args.learning_starts < max(args.batch_sizes) or args.steps < 1:
+        parser.error(f"--learning-starts must be >= the largest --batch-sizes ({max(args.batch_sizes)}), "
+                     f"and --steps >= 1")
     if args.critic_layer_norm and args.peers:
         parser.error("--critic-layer-norm measures td3walker alone (the peers' TD3 has no layer-normed critics): "
                      "pass --peers with no name")

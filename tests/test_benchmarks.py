@@ -43,6 +43,20 @@ def test_throughput_names_a_missing_peer_library_before_measuring(throughput, mo
     assert "--peers sbx needs sbx: pip install -e '.[bench]'" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, named", [
+    (["--learning-starts", "100"], "--learning-starts must be >= the largest --batch-sizes (256)"),
+    (["--batch-sizes", "64", "512", "--learning-starts", "300"], "--learning-starts must be >= the largest --batch-sizes (512)"),
+    (["--widths", "0"], "--widths and --batch-sizes must be positive integers"),
+])
+def test_throughput_refuses_bad_flags_in_one_line_before_measuring(throughput, monkeypatch, capsys, argv, named):
+    monkeypatch.setattr(throughput, "env_step_seconds", lambda: pytest.fail("measured before checking the flags"))
+    monkeypatch.setattr(sys, "argv", ["throughput.py", "--peers", *argv])
+    with pytest.raises(SystemExit) as stop:
+        throughput.main()
+    assert stop.value.code == 2
+    assert named in capsys.readouterr().err
+
+
 def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
     import numpy as np
     from test_policy import write_run_policies
