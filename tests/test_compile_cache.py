@@ -4,11 +4,10 @@ small program in place of a training run (``probe``)."""
 
 import math
 import os
-
-import pytest
 import subprocess
 import sys
 
+import pytest
 from safetensors.numpy import load_file
 
 TRAIN = """
