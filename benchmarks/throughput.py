@@ -41,13 +41,13 @@ COMMON = dict(gamma=0.99, tau=0.005, lr=1e-3, buffer_size=1_000_000, policy_dela
               target_noise=0.2, target_noise_clip=0.5, exploration_sigma=0.1)
 
 
-def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: int, layer_norm: bool = False,
-                    learner_threads: int = 0) -> float:
-    import td3walker
+def td3walker_config(width: int, batch_size: int, learning_starts: int, steps: int, layer_norm: bool = False,
+                     learner_threads: int = 0):
+    """The measured td3walker run: the peers' TD3 settings (COMMON); a ConfigError if td3walker refuses them."""
     from td3walker import TD3Config
 
     c = COMMON
-    config = TD3Config.from_dict({
+    return TD3Config.from_dict({
         "env": {"id": ENV_ID},
         "algorithm": {"hidden_width": width, "batch_size": batch_size, "gamma": c["gamma"], "tau": c["tau"],
                       "actor_lr": c["lr"], "critic_lr": c["lr"], "replay_size": c["buffer_size"],
@@ -58,6 +58,12 @@ def td3walker_speed(width: int, batch_size: int, learning_starts: int, steps: in
         "training": {"total_steps": learning_starts + steps, "eval_every": 0, "checkpoint_every": 0,
                      "learner_threads": learner_threads},
     })
+
+
+def td3walker_speed(config) -> float:
+    """Env steps per second of ``config``'s run once it learns."""
+    import td3walker
+
     with tempfile.TemporaryDirectory() as tmp:
         result = td3walker.train(config, Path(tmp) / "run", tensorboard=False)
     return result.learning_steps_per_second
@@ -215,12 +221,20 @@ def main() -> None:
         parser.error("--widths and --batch-sizes must be positive integers")
     if args.learner_threads < 0:
         parser.error("--learner-threads must be >= 0 (0: one per core)")
-    if args.learning_starts < max(args.batch_sizes) or args.steps < 1:
-        parser.error(f"--learning-starts must be >= the largest --batch-sizes ({max(args.batch_sizes)}), "
-                     f"and --steps >= 1")
+    if args.steps < 1:
+        parser.error("--steps must be >= 1")
     if args.critic_layer_norm and args.peers:
         parser.error("--critic-layer-norm measures td3walker alone (the peers' TD3 has no layer-normed critics): "
                      "pass --peers with no name")
+    from td3walker.errors import ConfigError
+
+    configs = {}
+    for width, batch in itertools.product(args.widths, args.batch_sizes):  # refused before any measuring
+        try:
+            configs[width, batch] = td3walker_config(width, batch, args.learning_starts, args.steps,
+                                                     args.critic_layer_norm, args.learner_threads)
+        except ConfigError as exc:
+            parser.error(f"td3walker refuses --widths {width} --batch-sizes {batch}: {exc}")
     for peer in args.peers:  # fail before any measuring, not halfway through it
         module = {"sb3": "stable_baselines3", "sbx": "sbx"}[peer]
         if importlib.util.find_spec(module) is None:
@@ -235,8 +249,7 @@ def main() -> None:
     big = matmul_rate(2048, 2048, 3)
     for width, batch in itertools.product(args.widths, args.batch_sizes):
         row = {"width": width, "batch": batch}
-        row["td3walker"] = td3walker_speed(width, batch, args.learning_starts, args.steps, args.critic_layer_norm,
-                                           args.learner_threads)
+        row["td3walker"] = td3walker_speed(configs[width, batch])
         for peer in args.peers:
             row[peer] = peer_speed(peer, width, batch, args.learning_starts, args.warmup, args.steps,
                                    args.learner_threads)

@@ -44,8 +44,11 @@ def test_throughput_names_a_missing_peer_library_before_measuring(throughput, mo
 
 
 @pytest.mark.parametrize("argv, named", [
-    (["--learning-starts", "100"], "--learning-starts must be >= the largest --batch-sizes (256)"),
-    (["--batch-sizes", "64", "512", "--learning-starts", "300"], "--learning-starts must be >= the largest --batch-sizes (512)"),
+    (["--learning-starts", "100"], "td3walker refuses --widths 120 --batch-sizes 256: 'algorithm.learning_starts' "
+                                    "must be >= batch_size (256), got 100"),
+    (["--batch-sizes", "64", "512", "--learning-starts", "300"],
+     "td3walker refuses --widths 120 --batch-sizes 512: 'algorithm.learning_starts' must be >= batch_size (512), got 300"),
+    (["--steps", "0"], "--steps must be >= 1"),
     (["--widths", "0"], "--widths and --batch-sizes must be positive integers"),
 ])
 def test_throughput_refuses_bad_flags_in_one_line_before_measuring(throughput, monkeypatch, capsys, argv, named):
