@@ -10,12 +10,15 @@ import sys
 import pytest
 from safetensors.numpy import load_file
 
-TRAIN = """
-import sys
+# counts the programs JAX loads from its compilation cache; each script prints the count last
+COUNT_HITS = """
 import jax.monitoring
 hits = []
 jax.monitoring.register_event_listener(
     lambda event, **_: hits.append(event) if event == "/jax/compilation_cache/cache_hits" else None)
+"""
+TRAIN = COUNT_HITS + """
+import sys
 import td3walker
 config = td3walker.TD3Config.from_dict({
     "env": {"id": "Pendulum-v1"},
@@ -27,13 +30,14 @@ print(len(hits))
 """
 
 # what the learner does before its first compile (compile_cache.enable), then one small compile
-PROBE = """
+PROBE = COUNT_HITS + """
 import jax, jax.numpy as jnp
 from td3walker import compile_cache
 compile_cache.enable()
 def doubled_tanh(x):
     return jnp.tanh(x) * 2.0
 print(float(jax.jit(doubled_tanh)(jnp.ones(3)).sum()))
+print(len(hits))
 """
 
 
@@ -53,10 +57,11 @@ def train(run_dir, **env):
 
 
 def probe(**env):
-    """The compile-cache set-up and one compile in a fresh process: stderr. It went on, cache or not."""
+    """The compile-cache set-up and one compile in a fresh process: (cache hits, stderr). It went on, cache or not."""
     stdout, stderr = python(PROBE, **env)
-    assert abs(float(stdout.split()[-1]) - 6 * math.tanh(1.0)) < 1e-5  # computed, with a cache or without
-    return stderr
+    value, hits = stdout.split()[-2:]
+    assert abs(float(value) - 6 * math.tanh(1.0)) < 1e-5  # computed, with a cache or without
+    return int(hits), stderr
 
 
 def programs(cache, prefix="jit_doubled_tanh"):
@@ -85,11 +90,12 @@ def test_a_second_run_loads_the_compiled_learner_and_trains_bit_for_bit_the_same
 @pytest.mark.slow
 def test_off_keeps_no_cache_and_a_directory_that_cannot_be_made_is_named_in_a_warning(tmp_path):
     home = tmp_path / "home"
-    probe(TD3WALKER_COMPILE_CACHE="off", HOME=str(home), XDG_CACHE_HOME="")
-    assert not home.exists()
+    hits, _ = probe(TD3WALKER_COMPILE_CACHE="off", HOME=str(home), XDG_CACHE_HOME="")
+    assert hits == 0 and not home.exists()
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    stderr = probe(TD3WALKER_COMPILE_CACHE=str(blocker / "cache"))
+    hits, stderr = probe(TD3WALKER_COMPILE_CACHE=str(blocker / "cache"))
+    assert hits == 0
     assert f"TD3WALKER_COMPILE_CACHE={blocker / 'cache'}: cannot keep compiled programs in {blocker / 'cache'}" in stderr
 
 

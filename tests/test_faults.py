@@ -214,13 +214,13 @@ def test_the_compile_cache_needs_a_home_and_refuses_a_directory_others_can_write
     from test_compile_cache import programs, probe
 
     had_root_cache = Path("/.cache/td3walker").exists()
-    stderr = probe(HOME="", XDG_CACHE_HOME="")
-    assert "the compile cache: no home directory" in stderr
+    hits, stderr = probe(HOME="", XDG_CACHE_HOME="")
+    assert hits == 0 and "the compile cache: no home directory" in stderr
     assert "TD3WALKER_COMPILE_CACHE=:" not in stderr and "TD3WALKER_COMPILE_CACHE:" not in stderr  # not set: not the cause
     assert had_root_cache or not Path("/.cache/td3walker").exists()
     loose = tmp_path / "loose"
     loose.mkdir()
     loose.chmod(0o777)
-    stderr = probe(TD3WALKER_COMPILE_CACHE=str(loose))
+    hits, stderr = probe(TD3WALKER_COMPILE_CACHE=str(loose))
     assert f"TD3WALKER_COMPILE_CACHE={loose}: not using {loose}, since {loose} is writable by every user" in stderr
-    assert not programs(loose)  # computed without a cache
+    assert hits == 0 and not programs(loose)  # computed without a cache
