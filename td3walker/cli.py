@@ -6,11 +6,14 @@ import argparse
 import json
 import os
 import sys
+import warnings
+from pathlib import Path
 
 from td3walker.errors import TD3WalkerError, install_extra
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+PACKAGE = Path(__file__).resolve().parent  # a warning raised from here on is td3walker's own
 DEMO_ENV = "BipedalWalker-v3"  # what `td3walker demo` plays when told nothing
 ENDED = {"falls": "fell", "goals": "reached the goal", "crashes": "crashed", "landings": "landed"}  # the demo's words
 # the flag that gives each argument of the Python API, to name it in an error
@@ -561,11 +564,20 @@ COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "compare": cmd_compare
             "sweep-report": cmd_sweep_report, "tune": cmd_tune, "presets": cmd_presets}
 
 
+def _format_warning(message, category, filename, lineno, line=None,
+                    _python=warnings.formatwarning) -> str:  # Python's own, kept at import
+    """td3walker's own warnings as one line, as its errors; another library's as Python prints them."""
+    if Path(filename).resolve().is_relative_to(PACKAGE):
+        return f"td3walker: warning: {message}\n"
+    return _python(message, category, filename, lineno, line)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:2] == ["sweep", "report"]:  # `td3walker sweep report DIR`, a command of its own
         argv = ["sweep-report"] + argv[2:]
     args = build_parser().parse_args(argv)
+    python_format, warnings.formatwarning = warnings.formatwarning, _format_warning
     try:
         return COMMANDS[args.command](args)
     except TD3WalkerError as exc:
@@ -577,6 +589,8 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # the output was piped into a reader that stopped (`| head`)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit flush does not fail too
         return 1
+    finally:
+        warnings.formatwarning = python_format
 
 
 if __name__ == "__main__":

@@ -237,3 +237,17 @@ def test_output_piped_into_a_reader_that_stops_is_no_traceback():
                           capture_output=True, text=True)
     assert proc.stdout.startswith("preset") and proc.stdout.count("\n") == 1
     assert "Traceback" not in proc.stderr
+
+
+def test_td3walkers_warnings_are_one_line_and_another_librarys_as_python_prints_them(tmp_path):
+    cmd = [sys.executable, "-m", "td3walker.cli", "train", "--preset", "td3", "--env", "Pendulum-v1", "--steps", "300",
+           "--eval-every", "0", "--run-dir", str(tmp_path / "run"), "--quiet"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert ("td3walker: warning: training.total_steps 300 is not above algorithm.learning_starts 25,000: this run "
+            "takes random actions only and learns nothing\n") in proc.stderr
+    assert "UserWarning" not in proc.stderr and "cli.py" not in proc.stderr  # no Python source line shown
+
+    from td3walker.cli import _format_warning
+    python = _format_warning("deprecated", DeprecationWarning, "/elsewhere/gymnasium/core.py", 7, "x = 1")
+    assert python == "/elsewhere/gymnasium/core.py:7: DeprecationWarning: deprecated\n  x = 1\n"
