@@ -120,7 +120,7 @@ def main() -> None:
     at = next((row for row in evals if row["env_steps"] == policy.metadata.get("steps_trained")), None)
     if at is None:
         parser.error(f"{chosen}: its step ({policy.metadata.get('steps_trained')}) is not in {run / 'evaluations.csv'}")
-    if policy.env_id.startswith("BipedalWalker"):  # where on the course the falls were
+    if policy.env_id.startswith(("BipedalWalker", "LunarLander")):  # the tasks outcomes.py reads: how episodes ended
         result, outcomes = evaluate_by_outcome(policy, policy.env_id, args.episodes, CARD_SEED)
         by_outcome = "\n".join(f"| {row.outcome} | {row.episodes} | {row.share:.0%} | "
                                f"{'-' if row.mean_return is None else f'{row.mean_return:.1f}'} | "

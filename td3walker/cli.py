@@ -100,8 +100,9 @@ def _add_evaluate(sub) -> None:
     evaluate.add_argument("--json", action="store_true", help="print the result as one JSON object")
     evaluate.add_argument("--video", metavar="FILE", help="also record the first episode (.mp4 or .gif)")
     evaluate.add_argument("--by-outcome", action="store_true",
-                          help="also say how the episodes ended: goal, time limit, or a fall at a stump, stairs, "
-                          "a pit or on open ground, with the mean return and length of each (BipedalWalker)")
+                          help="also say how the episodes ended, with the mean return and length of each: a walker's "
+                          "goal, time limit or fall (on hardcore: at a stump, stairs, a pit or on open ground), a "
+                          "lander's landing, time limit or crash (on its hull, or off the screen)")
 
 
 def _add_compare(sub) -> None:
@@ -337,11 +338,12 @@ def cmd_evaluate(args) -> int:
     print(f"  return  mean {result.mean:.1f}  std {result.std:.1f}  min {result.min:.1f}  max {result.max:.1f}")
     print(f"  {_outcome_rates(result)}mean length {result.mean_length:.0f}")
     if outcomes is not None:
-        print(f"\n  {'outcome':<18}{'episodes':>9}{'share':>7}{'mean return':>13}{'mean length':>13}")
+        width = max(len(row.outcome) for row in outcomes) + 2
+        print(f"\n  {'outcome':<{width}}{'episodes':>8}{'share':>7}{'mean return':>13}{'mean length':>13}")
         for row in outcomes:
             mean = "-" if row.mean_return is None else f"{row.mean_return:.1f}"
             length = "-" if row.mean_length is None else f"{row.mean_length:.0f}"
-            print(f"  {row.outcome:<18}{row.episodes:>9}{row.share:>7.0%}{mean:>13}{length:>13}")
+            print(f"  {row.outcome:<{width}}{row.episodes:>8}{row.share:>7.0%}{mean:>13}{length:>13}")
     return 0
 
 

@@ -1,4 +1,5 @@
-"""How episodes ended: the goal, the time limit, or a fall, and where on the course it fell.
+"""How episodes ended: a walker's goal, time limit or fall (on hardcore, where on the course it
+fell), a lander's landing, time limit or crash (on its hull, or off the screen).
 
 gymnasium's hardcore course has three kinds of obstacle, each built from static boxes: a
 stump (a square box of 1 or 2 terrain steps), stairs (3-4 boxes 4 steps wide and 1 high) and
@@ -11,14 +12,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP
+from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP, BipedalWalker
+from gymnasium.envs.box2d.lunar_lander import LunarLander
 
-from td3walker.envs import is_bipedal_walker
 from td3walker.errors import TD3WalkerError
 from td3walker.evaluate import EvalResult, run_episodes
 
 OBSTACLE_COLOR = (255, 255, 255)  # gymnasium's fill for stump, stair and pit-wall boxes
-OUTCOMES = ("goal", "time limit", "fall: stump", "fall: stairs", "fall: pit", "fall: open ground")
+WALKER = ("goal", "time limit", "fall")
+HARDCORE = ("goal", "time limit", "fall: stump", "fall: stairs", "fall: pit", "fall: open ground")
+LANDER = ("landing", "time limit", "crash: on its hull", "crash: off the screen")
 REACH = 4.0  # terrain steps from the hull to the obstacle a fall is put down to
 
 
@@ -45,6 +48,22 @@ def where_it_fell(walker, reach: float = REACH) -> str:
     return best
 
 
+def outcomes(task, env_id: str) -> tuple[str, ...]:
+    """The ways an episode of ``task`` (an unwrapped env) can end: its success, the time limit, its failures."""
+    if isinstance(task, BipedalWalker):
+        return HARDCORE if task.hardcore else WALKER
+    if isinstance(task, LunarLander):
+        return LANDER
+    raise TD3WalkerError(f"--by-outcome reads how a BipedalWalker or a LunarLander episode ended, not '{env_id}'")
+
+
+def failure(task) -> str:
+    """What the failure that just ended ``task``'s episode is called."""
+    if isinstance(task, LunarLander):  # gymnasium's game_over: its hull touched the moon
+        return LANDER[2] if task.game_over else LANDER[3]
+    return f"fall: {where_it_fell(task)}" if task.hardcore else "fall"
+
+
 @dataclass(frozen=True)
 class OutcomeRow:
     outcome: str
@@ -55,20 +74,21 @@ class OutcomeRow:
 
 
 def evaluate_by_outcome(policy, env_id: str, episodes: int, seed: int) -> tuple[EvalResult, list[OutcomeRow]]:
-    """Play the episodes as ``evaluate`` does and say how each ended (a BipedalWalker only)."""
-    place: dict[int, str] = {}
+    """Play the episodes as ``evaluate`` does and say how each ended (a BipedalWalker or a LunarLander)."""
+    names: list[str] = []  # the task's outcomes, read at the first episode's end
+    failures: dict[int, str] = {}  # what each episode's failure, if it failed, is called
 
     def record(i: int, env) -> None:
-        if not is_bipedal_walker(env):
-            raise TD3WalkerError(f"--by-outcome reads a BipedalWalker's course, not '{env_id}'")
-        place[i] = where_it_fell(env.unwrapped)
+        names[:] = outcomes(env.unwrapped, env_id)
+        failures[i] = failure(env.unwrapped)
 
     result = run_episodes(policy, env_id, episodes, seed, policy=policy, on_episode_end=record)
-    kinds = [f"fall: {place[i]}" if fell else "goal" if goal else "time limit"
+    success, time_limit = names[:2]
+    ended = [failures[i] if fell else success if goal else time_limit
              for i, (fell, goal) in enumerate(zip(result.fell, result.reached_goal))]
     rows = []
-    for outcome in OUTCOMES:
-        chosen = [i for i, kind in enumerate(kinds) if kind == outcome]
+    for outcome in names:
+        chosen = [i for i, how in enumerate(ended) if how == outcome]
         returns = [result.returns[i] for i in chosen]
         lengths = [result.lengths[i] for i in chosen]
         rows.append(OutcomeRow(outcome, len(chosen), len(chosen) / result.episodes,

@@ -86,7 +86,7 @@ def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
                                rtol=1e-6, atol=1e-6)
     card = (out / "test-policy.md").read_text()
     assert "the weight average of the 2 policies the run evaluated from 2000 to 3000 env steps" in card
-    assert "| fall: open ground |" in card and "--by-outcome" in card  # how its episodes ended
+    assert "| fall |" in card and "--by-outcome" in card  # how its episodes ended (v3: no obstacle to name)
     assert "- first evaluation >= 300: none" in card
     assert (out / "test-policy.png").stat().st_size > 0
 

@@ -25,6 +25,12 @@ def free_fall(env, obs):  # engines off: it crashes
     return np.array([-1.0, 0.0], np.float32)
 
 
+def off_screen(env, obs):  # gymnasium's pilot, told it is far left of the pad: it flies off to the right
+    seen = obs.copy()
+    seen[0] -= 3.0
+    return heuristic(env.unwrapped, seen)
+
+
 def hover(env, obs):  # holds its height until the time limit
     return np.array([np.clip(8 * (0.8 - obs[1]) - 8 * obs[3], -1, 1), heuristic(env.unwrapped, obs)[1]], np.float32)
 
@@ -48,6 +54,21 @@ def test_a_lander_crash_is_the_failure_its_landing_the_success_and_a_time_out_ne
     assert terminated and not truncated and info["reached_goal"] and not info["fell"] and reward == 100
     steps, _, terminated, truncated, info = play(hover, seed)
     assert steps == 1000 and truncated and not terminated and not info["fell"] and not info["reached_goal"]
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_by_outcome_tells_a_crash_on_the_hull_from_one_off_the_screen(seed):
+    from td3walker.outcomes import LANDER, failure, outcomes
+
+    for pilot, name in ((free_fall, "crash: on its hull"), (off_screen, "crash: off the screen")):
+        env = make_env(LUNAR)
+        obs, _ = env.reset(seed=seed)
+        terminated = truncated = False
+        while not (terminated or truncated):
+            obs, reward, terminated, truncated, info = env.step(pilot(env, obs))
+        assert info["fell"] and reward == -100 and failure(env.unwrapped) == name
+        assert outcomes(env.unwrapped, LUNAR) == LANDER
+    assert LANDER == ("landing", "time limit", "crash: on its hull", "crash: off the screen")
 
 
 def test_the_training_wrappers_on_the_lander_penalise_a_crash_and_bootstrap_a_landing():

@@ -49,17 +49,21 @@ def test_compare_takes_a_window_of_a_runs_evaluated_policies_averaged(tmp_path, 
         assert message in err and len(err.strip().splitlines()) == 1
 
 
-def test_evaluate_by_outcome_counts_every_episode_as_evaluate_does(capsys):
-    assert main(["evaluate", "BipedalWalkerHardcore-v3", "--episodes", "4", "--seed", "12000000", "--by-outcome",
-                 "--json"]) == 0
+@pytest.mark.parametrize("env_id, names", [
+    ("BipedalWalkerHardcore-v3", ("goal", "time limit", "fall: stump", "fall: stairs", "fall: pit", "fall: open ground")),
+    ("BipedalWalker-v3", ("goal", "time limit", "fall")),  # no obstacle on its course
+    ("LunarLanderContinuous-v3", ("landing", "time limit", "crash: on its hull", "crash: off the screen"))])
+def test_evaluate_by_outcome_counts_every_episode_as_evaluate_does(capsys, env_id, names):
+    assert main(["evaluate", env_id, "--episodes", "4", "--seed", "12000000", "--by-outcome", "--json"]) == 0
     got = json.loads(capsys.readouterr().out)
-    expected = td3walker.evaluate("BipedalWalkerHardcore-v3", episodes=4, seed=12_000_000)
+    expected = td3walker.evaluate(env_id, episodes=4, seed=12_000_000)
     assert got["mean"] == pytest.approx(expected.mean)
     rows = {row["outcome"]: row for row in got["by_outcome"]}
+    assert tuple(rows) == names
     assert sum(row["episodes"] for row in rows.values()) == 4
-    assert rows["goal"]["episodes"] == sum(expected.reached_goal)
-    falls = sum(row["episodes"] for name, row in rows.items() if name.startswith("fall"))
-    assert falls == sum(expected.fell)
+    assert rows[names[0]]["episodes"] == sum(expected.reached_goal)
+    failures = sum(row["episodes"] for name, row in rows.items() if name.startswith(("fall", "crash")))
+    assert failures == sum(expected.fell)
     total = sum(row["mean_return"] * row["episodes"] for row in rows.values() if row["episodes"])
     assert total / 4 == pytest.approx(expected.mean)
 
@@ -107,10 +111,10 @@ def test_a_fall_is_put_down_to_the_nearest_obstacle_within_reach_else_open_groun
     assert where_it_fell(at(left + (REACH - 0.5) * TERRAIN_STEP)) != "open ground"  # still within reach
 
 
-def test_by_outcome_refuses_an_env_without_a_course(tmp_path, capsys):
+def test_by_outcome_refuses_a_task_it_does_not_know(tmp_path, capsys):
     path = random_policy(np.random.default_rng(4), obs=3, act=1).save(tmp_path / "p.safetensors", env_id="Pendulum-v1")
     assert main(["evaluate", str(path), "--episodes", "1", "--by-outcome"]) == 2
-    assert "--by-outcome reads a BipedalWalker's course, not 'Pendulum-v1'" in capsys.readouterr().err
+    assert "--by-outcome reads how a BipedalWalker or a LunarLander episode ended, not 'Pendulum-v1'" in capsys.readouterr().err
 
 
 def fake_run(run_dir, means, steps=None):
