@@ -52,7 +52,8 @@ def trained_steps(run_dir: Path) -> int | None:
     return None if done is None else done[0]
 
 
-# how many threads compute a run, not what it computes (docs/tried.md): a kept run trained with another count is kept
+# how many threads compute a run: it sets the speed and, at some widths, the last bits of the learner's sums
+# (docs/tried.md), not the recipe; a kept run trained with another count is kept
 NOT_COMPARED = ("training.learner_threads",)
 
 
