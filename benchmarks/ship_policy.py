@@ -66,6 +66,7 @@ def first_reaching(milestone) -> str:
 
 def main() -> None:
     import td3walker
+    from td3walker.evaluate import percent
     from td3walker.logs import read_run
     from td3walker.outcomes import evaluate_by_outcome
     from td3walker.plots import plot_runs
@@ -122,7 +123,7 @@ def main() -> None:
         parser.error(f"{chosen}: its step ({policy.metadata.get('steps_trained')}) is not in {run / 'evaluations.csv'}")
     if policy.env_id.startswith(("BipedalWalker", "LunarLander")):  # the tasks outcomes.py reads: how episodes ended
         result, outcomes = evaluate_by_outcome(policy, policy.env_id, args.episodes, CARD_SEED)
-        by_outcome = "\n".join(f"| {row.outcome} | {row.episodes} | {row.share:.0%} | "
+        by_outcome = "\n".join(f"| {row.outcome} | {row.episodes} | {percent(row.share)} | "
                                f"{'-' if row.mean_return is None else f'{row.mean_return:.1f}'} | "
                                f"{'-' if row.mean_length is None else f'{row.mean_length:.0f}'} |" for row in outcomes)
         by_outcome = ("How the episodes ended:\n\n| outcome | episodes | share | mean return | mean length |\n"
@@ -161,7 +162,7 @@ Deterministic actor (numpy) trained by td3walker. Load it with
 
 | mean +- std | min | max | {failures} rate | {successes} rate | mean length |
 |---|---|---|---|---|---|
-| {result.mean:.1f} +- {result.std:.1f} | {result.min:.1f} | {result.max:.1f} | {result.fall_rate:.0%} | {result.goal_rate:.0%} | {result.mean_length:.0f} |
+| {result.mean:.1f} +- {result.std:.1f} | {result.min:.1f} | {result.max:.1f} | {percent(result.fall_rate)} | {percent(result.goal_rate)} | {result.mean_length:.0f} |
 
 {by_outcome}Reproduce: `td3walker evaluate {policy.env_id} --episodes {args.episodes} --seed {CARD_SEED}{flag}`
 

@@ -75,7 +75,7 @@ SHIPPED = [
      "RL Zoo TD3 306.0 at 1M, TQC 329.8 at 500k"),
     ("bipedalwalkerhardcore-v3", "BipedalWalkerHardcore-v3", "`hardcore-plus` recipe", "~280 after > 10 h",
      "RL Zoo TD3 -98.1 at 10M, TQC 235.2 at 2M"),
-    ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "`lunar`, its 150k-200k average", "(future work)",
+    ("lunarlandercontinuous-v3", "LunarLanderContinuous-v3", "`lunar`, its 150k-300k average", "(future work)",
      "RL Zoo (v2) TD3 207.5 at 300k, SAC 260.4 and TQC 278.0 at 500k"),
 ]
 
@@ -99,7 +99,7 @@ PRESETS = [
      "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seed 4 (new), alone on it (2.49M): 293.1, "
      "8% falls; seed 5 (new), on it (2.51M): 278.4, 11% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
-     "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-200k average"),
+     "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
      "Pendulum-v1 above -400 in 8k env steps at width 64, learning from 1k, batches of 128, rates 1e-3 "
      "(a test); as it is, 1M env steps after 25k random ones, as the reference's MuJoCo runs"),

@@ -317,6 +317,7 @@ def _report(result) -> int:
 
 def cmd_evaluate(args) -> int:
     from td3walker.api import evaluate, load_policy, policy_path
+    from td3walker.evaluate import percent
 
     path = policy_path(args.policy)
     policy = load_policy(path)
@@ -343,16 +344,18 @@ def cmd_evaluate(args) -> int:
         for row in outcomes:
             mean = "-" if row.mean_return is None else f"{row.mean_return:.1f}"
             length = "-" if row.mean_length is None else f"{row.mean_length:.0f}"
-            print(f"  {row.outcome:<{width}}{row.episodes:>8}{row.share:>7.0%}{mean:>13}{length:>13}")
+            print(f"  {row.outcome:<{width}}{row.episodes:>8}{percent(row.share):>7}{mean:>13}{length:>13}")
     return 0
 
 
 def _outcome_rates(result) -> str:
     """'falls 7%  goals 93%  ' (a lander's crashes and landings), or nothing on a task without them."""
+    from td3walker.evaluate import percent
+
     if result.outcome_names is None:
         return ""
     failures, successes = result.outcome_names
-    return f"{failures} {result.fall_rate:.0%}  {successes} {result.goal_rate:.0%}  "
+    return f"{failures} {percent(result.fall_rate)}  {successes} {percent(result.goal_rate)}  "
 
 
 def cmd_export(args) -> int:
@@ -366,6 +369,7 @@ def cmd_export(args) -> int:
 
 def cmd_compare(args) -> int:
     from td3walker.api import compare
+    from td3walker.evaluate import percent
 
     compared = compare(args.policies, args.env, args.episodes, args.seed)
     if args.json:
@@ -383,7 +387,7 @@ def cmd_compare(args) -> int:
         r = row.result
         paired = "-" if row.difference is None else \
             f"{row.difference:+.1f}" + ("" if row.stderr is None else f" +- {row.stderr:.1f}")
-        rates = "" if names is None else f"{r.fall_rate:>9.0%}  {r.goal_rate:>9.0%}  "
+        rates = "" if names is None else f"{percent(r.fall_rate):>9}  {percent(r.goal_rate):>9}  "
         print(f"{row.name:<{width}}  {f'{r.mean:.1f} +- {r.std:.1f}':>15}  {r.min:>7.1f}  {rates}{paired}")
     return 0
 

@@ -70,6 +70,11 @@ class EvalResult:
                 "std": self.std, "min": self.min, "max": self.max, **rates, "mean_length": self.mean_length}
 
 
+def percent(share: float) -> str:
+    """A share of episodes in whole percent, or to a tenth where that would round an episode away (1 in 200: 0.5%)."""
+    return f"{share:.0%}" if round(float(share) * 100, 6).is_integer() else f"{share:.1%}"
+
+
 def check_policy_fits(policy, env, env_id: str) -> None:
     obs_dim, act_dim, _, _ = env_sizes(env)
     if (policy.obs_dim, policy.act_dim) != (obs_dim, act_dim):

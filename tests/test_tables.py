@@ -39,7 +39,7 @@ def test_the_results_table_reads_the_cards():
     tables = load_tables()
     facts = tables.card_facts("lunarlandercontinuous-v3")
     card = (ROOT / "td3walker" / "policies" / "lunarlandercontinuous-v3.md").read_text()
-    assert f"| {facts['score']} |" in card and facts["preset"] == "lunar" and facts["steps"] == 200_000
+    assert f"| {facts['score']} |" in card and facts["preset"] == "lunar" and facts["steps"] == 300_000
     assert facts["failures"].endswith("crashes")
     assert f"| {facts['score']} | {facts['failures']} |" in tables.results_table()
 

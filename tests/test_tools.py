@@ -168,3 +168,11 @@ def test_report_snapshots_plays_each_on_the_runs_own_evaluation_episodes(tmp_pat
     before = (tmp_path / "run" / "snapshot-evaluations.csv").read_text()
     td3walker.report(tmp_path / "run", thresholds=[-2000.0], snapshots=True)
     assert (tmp_path / "run" / "snapshot-evaluations.csv").read_text() == before
+
+
+def test_a_share_of_episodes_never_rounds_an_episode_away():
+    from td3walker.evaluate import percent
+
+    assert [percent(k / 100) for k in (0, 7, 29, 57, 58, 100)] == ["0%", "7%", "29%", "57%", "58%", "100%"]
+    assert [percent(k / 200) for k in (1, 199)] == ["0.5%", "99.5%"]  # one crash in 200 is not 0%
+    assert percent(1 / 8) == "12.5%" and percent(0) == "0%"
