@@ -98,7 +98,7 @@ PRESETS = [
      "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; seed 3 (new), 2 hours alone on a "
      "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seed 4 (new), alone on it (2.49M): 293.1, "
      "8% falls; seed 5 (new), on it (2.51M): 278.4, 11% falls"),
-    ("lunar", "the improvements, a crash for a fall; noise decayed over 100k",
+    ("lunar", "the improvements, a crash for a fall; noise decayed over 100k; weight average of the policies from 150k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
      "Pendulum-v1 above -400 in 8k env steps at width 64, learning from 1k, batches of 128, rates 1e-3 "
