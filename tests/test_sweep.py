@@ -223,8 +223,17 @@ def test_a_sweep_interrupted_and_run_again_finishes_the_same_runs(finished_sweep
     driver = subprocess.Popen(sweep_command(tmp_path / "tiny.toml", out), stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True,
                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    wait_for(lambda: (out / RUN_NAMES[0] / "checkpoint.safetensors").exists(), what="a first checkpoint")
-    driver.send_signal(signal.SIGINT)  # Ctrl-C
+    run = out / RUN_NAMES[0]
+    wait_for(lambda: (run / "checkpoint.safetensors").exists(), what="a first checkpoint")
+    # the worker is held still until the stop is asked for: on a fast host a run could otherwise
+    # finish its 4,000 env steps before the driver's Ctrl-C reaches it
+    worker = int((run / ".lock").read_text())
+    os.kill(worker, signal.SIGSTOP)
+    try:
+        driver.send_signal(signal.SIGINT)  # Ctrl-C
+        wait_for(lambda: (out / ".stop").exists(), what="the driver asking its runs to stop")
+    finally:
+        os.kill(worker, signal.SIGCONT)
     stdout, _ = driver.communicate(timeout=600)
     assert driver.returncode == 130, stdout
     assert "stopping: 2 runs save their checkpoints" in stdout
