@@ -73,6 +73,11 @@ class AlgorithmConfig:
     # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
+    # Not in the paper: > 0: from this env step on, both learning rates fall linearly over
+    # lr_decay_steps env steps to lr_final_fraction of themselves, then stay there. 0: constant.
+    lr_decay_from: int = 0
+    lr_decay_steps: int = 1_000_000
+    lr_final_fraction: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -222,6 +227,9 @@ DESCRIPTIONS = {
     "algorithm.learning_starts": "env steps of uniformly random actions before the first update",
     "algorithm.updates_per_step": "critic updates per env step once learning starts (may be fractional)",
     "algorithm.critic_layer_norm": "a layer norm (no learned scale or shift) before each ReLU of the critics; not in the paper",
+    "algorithm.lr_decay_from": "env step from which both learning rates fall linearly; 0: constant; not in the paper",
+    "algorithm.lr_decay_steps": "env steps over which the learning rates fall from their values to lr_final_fraction of them",
+    "algorithm.lr_final_fraction": "the fraction of each learning rate that the fall ends at, and keeps",
     "noise.schedule": "how the exploration noise's sigma changes as training goes (the paper's third improvement)",
     "noise.sigma": "sigma of the Gaussian exploration noise at the start, in units of the action half-range",
     "noise.sigma_final": "the sigma a decaying schedule ends at (unused by constant)",
@@ -359,6 +367,9 @@ def validate(config: TD3Config, check=_check) -> None:
     check(alg.replay_size >= alg.batch_size, "algorithm.replay_size", f">= batch_size ({alg.batch_size})", alg.replay_size)
     check(alg.learning_starts >= alg.batch_size, "algorithm.learning_starts", f">= batch_size ({alg.batch_size})", alg.learning_starts)
     check(alg.updates_per_step > 0, "algorithm.updates_per_step", "positive", alg.updates_per_step)
+    check(alg.lr_decay_from >= 0, "algorithm.lr_decay_from", ">= 0 (0: constant learning rates)", alg.lr_decay_from)
+    check(alg.lr_decay_steps >= 1, "algorithm.lr_decay_steps", ">= 1", alg.lr_decay_steps)
+    check(0.0 <= alg.lr_final_fraction <= 1.0, "algorithm.lr_final_fraction", "in [0, 1]", alg.lr_final_fraction)
     check(noise.schedule in NOISE_SCHEDULES, "noise.schedule", f"one of {', '.join(NOISE_SCHEDULES)}", noise.schedule)
     check(noise.sigma >= 0, "noise.sigma", ">= 0", noise.sigma)
     check(noise.sigma_final >= 0, "noise.sigma_final", ">= 0", noise.sigma_final)

@@ -43,6 +43,11 @@ class TD3Spec:
     target_noise_clip: float
     policy_delay: int
     critic_layer_norm: bool
+    learning_starts: int
+    updates_per_step: float
+    lr_decay_from: int
+    lr_decay_steps: int
+    lr_final_fraction: float
 
     @classmethod
     def from_config(cls, algorithm: AlgorithmConfig, obs_dim: int, act_dim: int, low, high) -> TD3Spec:
@@ -81,6 +86,23 @@ class Metrics(NamedTuple):
 
 def optimisers(spec: TD3Spec) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
     return optax.adam(spec.actor_lr), optax.adam(spec.critic_lr)
+
+
+def lr_fraction(spec: TD3Spec, critic_updates: jax.Array) -> jax.Array:
+    """The fraction of both learning rates in force after ``critic_updates`` critic updates: 1 up to
+    env step lr_decay_from, then linearly down to lr_final_fraction over lr_decay_steps env steps
+    (the env step of an update: learning_starts + critic_updates / updates_per_step)."""
+    env_steps = spec.learning_starts + critic_updates.astype(jnp.float32) / spec.updates_per_step
+    done = jnp.clip((env_steps - spec.lr_decay_from) / spec.lr_decay_steps, 0.0, 1.0)
+    return 1.0 - done * (1.0 - spec.lr_final_fraction)
+
+
+def scheduled(spec: TD3Spec, updates: Params, critic_updates: jax.Array) -> Params:
+    """Adam's step at the learning rate in force (unchanged without a schedule: lr_decay_from 0)."""
+    if not spec.lr_decay_from:
+        return updates
+    fraction = lr_fraction(spec, critic_updates)
+    return jax.tree.map(lambda u: u * fraction, updates)
 
 
 @partial(jax.jit, static_argnums=0)  # one compile instead of dozens of small eager ones
@@ -145,7 +167,7 @@ def critic_update(spec: TD3Spec, state: LearnerState, batch: replay_lib.Batch, e
     (loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(
         state.critic, batch.obs, batch.action, jax.lax.stop_gradient(y), spec.critic_layer_norm)
     updates, critic_opt = critic_tx.update(grads, state.critic_opt, state.critic)
-    critic = optax.apply_updates(state.critic, updates)
+    critic = optax.apply_updates(state.critic, scheduled(spec, updates, state.updates))
     return state._replace(critic=critic, critic_opt=critic_opt, updates=state.updates + 1), loss, q_mean
 
 
@@ -154,7 +176,7 @@ def actor_and_target_update(spec: TD3Spec, state: LearnerState, batch: replay_li
     actor_tx, _ = optimisers(spec)
     loss, grads = jax.value_and_grad(actor_loss, argnums=1)(spec, state.actor, state.critic, batch.obs)
     updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
-    actor = optax.apply_updates(state.actor, updates)
+    actor = optax.apply_updates(state.actor, scheduled(spec, updates, state.updates))
     return state._replace(
         actor=actor, actor_opt=actor_opt,
         actor_target=polyak(actor, state.actor_target, spec.tau),

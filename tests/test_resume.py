@@ -269,6 +269,25 @@ def test_branch_with_no_change_continues_like_the_straight_run(tmp_path):
         {k: v for k, v in loop_b.items() if k != "wall_seconds"}
 
 
+def test_a_branch_can_let_the_learning_rates_fall_and_a_fall_to_zero_stops_learning(tmp_path):
+    source = tmp_path / "source"
+    td3walker.train(config().override("training.total_steps", 2000), source, tensorboard=False)
+    stopped = {"algorithm.lr_decay_from": 1000, "algorithm.lr_decay_steps": 1, "algorithm.lr_final_fraction": 0.0,
+               "training.total_steps": 3000}  # past its fall at the branch point: rates of 0
+    td3walker.branch(source, tmp_path / "stopped", stopped, tensorboard=False)
+    falling = dict(stopped, **{"algorithm.lr_decay_from": 2500, "algorithm.lr_decay_steps": 1000})
+    td3walker.branch(source, tmp_path / "falling", falling, tensorboard=False)
+    before, _ = read_checkpoint(source)
+    after, loop = read_checkpoint(tmp_path / "stopped")
+    falls, _ = read_checkpoint(tmp_path / "falling")
+    assert loop["env_steps"] == 3000 and after["learner.updates"] > before["learner.updates"]
+    for name in before:
+        if name.startswith(("learner.actor[", "learner.critic[")):
+            np.testing.assert_array_equal(after[name], before[name], err_msg=name)  # updated, never moved
+            assert not np.array_equal(falls[name], before[name]), name  # a rate above 0 up to 3000: it learns
+    assert not np.array_equal(after["learner.actor_target[0]['w']"], before["learner.actor_target[0]['w']"])
+
+
 @pytest.mark.slow
 def test_resume_rebuilds_an_unfinished_bipedal_walker_episode_exactly(tmp_path):
     # the Box2D world of a resumed run is new; the straight run's has played the episodes before

@@ -189,7 +189,7 @@ def wait_for(condition, timeout: float = 600.0, what: str = "") -> None:
     deadline = time.monotonic() + timeout
     while not condition():
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.2)
+        time.sleep(0.02)  # a tiny run can go from its first checkpoint to its end within a second
 
 
 @pytest.mark.slow

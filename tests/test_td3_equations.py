@@ -24,7 +24,8 @@ def make_spec(**kw):
 def test_spec_takes_every_hyperparameter_from_the_config_by_name():
     algorithm = AlgorithmConfig(gamma=0.9, tau=0.02, actor_lr=3e-4, critic_lr=2e-3, batch_size=64, target_noise=0.3,
                                 target_noise_clip=0.4, policy_delay=3, hidden_width=17, hidden_depth=3,
-                                critic_layer_norm=True)
+                                critic_layer_norm=True, learning_starts=500, updates_per_step=2.0, lr_decay_from=1000,
+                                lr_decay_steps=600, lr_final_fraction=0.25)
     spec = td3.TD3Spec.from_config(algorithm, OBS, ACT, LOW, HIGH)
     names = [f.name for f in dataclasses.fields(td3.TD3Spec)
              if f.name not in ("obs_dim", "act_dim", "action_low", "action_high")]
@@ -258,6 +259,41 @@ def test_the_first_steps_are_adams_at_each_networks_own_learning_rate(rng):
         td3.critic_loss(fresh.critic, batch.obs, batch.action, y)[0]
     assert td3.actor_loss(spec, after_actor.actor, after_critic.critic, batch.obs) < \
         td3.actor_loss(spec, after_critic.actor, after_critic.critic, batch.obs)
+
+
+def test_the_learning_rates_fall_linearly_from_lr_decay_from_and_then_stay():
+    spec = make_spec(learning_starts=1000, updates_per_step=2.0, lr_decay_from=5000, lr_decay_steps=4000,
+                     lr_final_fraction=0.25)
+    updates = np.array([0, 7000, 8000, 8002, 12000, 16000, 20000, 10**6])
+    env_steps = 1000 + updates / 2.0  # the env step each update count belongs to
+    expected = np.interp(env_steps, [5000, 9000], [1.0, 0.25])  # 1 before 5000, 0.25 after 9000
+    got = [float(td3.lr_fraction(spec, jnp.int32(u))) for u in updates]
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+    assert got[:3] == [1.0, 1.0, 1.0] and got[-1] == 0.25
+
+
+def test_a_scheduled_step_is_adams_at_the_learning_rate_in_force(rng):
+    """Adam's first step moves each parameter by its learning rate: with a schedule, by the rate in
+    force at the state's update count; before the fall begins, exactly as without a schedule."""
+    batch = replay_lib.sample(filled_replay(rng), jax.random.PRNGKey(1), BATCH)
+    plain = make_spec(actor_lr=3e-4, critic_lr=2e-3, policy_delay=1, learning_starts=100)
+    spec = dataclasses.replace(plain, lr_decay_from=1100, lr_decay_steps=2000, lr_final_fraction=0.1)
+    eps = td3.smoothing_noise(spec, jax.random.PRNGKey(2), batch.action.shape)
+
+    def one_group(spec, updates):
+        fresh = td3.init(spec, jax.random.PRNGKey(7))._replace(updates=jnp.int32(updates))
+        after_critic = td3.critic_update(spec, fresh, batch, eps)[0]
+        return fresh, after_critic, td3.actor_and_target_update(spec, after_critic, batch)[0]
+
+    for updates, fraction in ((2000, 0.55), (2999, 0.1)):  # env steps 2100 (halfway) and 3099 (past the fall)
+        fresh, after_critic, after_actor = one_group(spec, updates)
+        for before, after, lr in ((fresh.critic, after_critic.critic, 2e-3),
+                                  (after_critic.actor, after_actor.actor, 3e-4)):
+            steps = np.concatenate([np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)).ravel()
+                                    for a, b in zip(jax.tree.leaves(after), jax.tree.leaves(before))])
+            np.testing.assert_allclose(steps[steps > 0], lr * fraction, rtol=0.02)
+    for a, b in zip(jax.tree.leaves(one_group(spec, 999)), jax.tree.leaves(one_group(plain, 999))):
+        np.testing.assert_array_equal(a, b)  # env step 1099: the fall has not begun
 
 
 def test_run_updates_counts_exactly(state, rng):
