@@ -68,7 +68,7 @@ def main() -> None:
     import td3walker
     from td3walker.evaluate import percent
     from td3walker.logs import read_run
-    from td3walker.outcomes import evaluate_by_outcome
+    from td3walker.outcomes import evaluate_by_outcome, reads
     from td3walker.plots import plot_runs
     from td3walker.policy import eval_policy_path
 
@@ -121,7 +121,7 @@ def main() -> None:
     at = next((row for row in evals if row["env_steps"] == policy.metadata.get("steps_trained")), None)
     if at is None:
         parser.error(f"{chosen}: its step ({policy.metadata.get('steps_trained')}) is not in {run / 'evaluations.csv'}")
-    if policy.env_id.startswith(("BipedalWalker", "LunarLander")):  # the tasks outcomes.py reads: how episodes ended
+    if reads(policy.env_id):  # a task whose outcomes td3walker reads: how its episodes ended
         result, outcomes = evaluate_by_outcome(policy, policy.env_id, args.episodes, CARD_SEED)
         by_outcome = "\n".join(f"| {row.outcome} | {row.episodes} | {percent(row.share)} | "
                                f"{'-' if row.mean_return is None else f'{row.mean_return:.1f}'} | "

@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP, BipedalWalker
 from gymnasium.envs.box2d.lunar_lander import LunarLander
 
+from td3walker.envs import make_env, outcome_reader
 from td3walker.errors import TD3WalkerError
 from td3walker.evaluate import EvalResult, run_episodes
 
@@ -46,6 +47,15 @@ def where_it_fell(walker, reach: float = REACH) -> str:
         if distance <= best_distance:
             best, best_distance = kind, distance
     return best
+
+
+def reads(env_id: str) -> bool:
+    """Whether ``evaluate_by_outcome`` can say how the episodes of ``env_id`` end (the tasks of envs.OUTCOMES)."""
+    env = make_env(env_id)
+    try:
+        return outcome_reader(env) is not None
+    finally:
+        env.close()
 
 
 def outcomes(task, env_id: str) -> tuple[str, ...]:

@@ -71,6 +71,13 @@ def test_by_outcome_tells_a_crash_on_the_hull_from_one_off_the_screen(seed):
     assert LANDER == ("landing", "time limit", "crash: on its hull", "crash: off the screen")
 
 
+def test_by_outcome_reads_the_walkers_and_the_lander_and_says_so_of_no_other_task():
+    from td3walker.outcomes import reads
+
+    assert [reads(env_id) for env_id in ("BipedalWalker-v3", "BipedalWalkerHardcore-v3", LUNAR, "Pendulum-v1")] \
+        == [True, True, True, False]
+
+
 def test_the_training_wrappers_on_the_lander_penalise_a_crash_and_bootstrap_a_landing():
     options = {"fall_reward": -1.0, "terminal_on_fall_only": True}
     _, reward, terminated, _, info = play(free_fall, 1, **options)
