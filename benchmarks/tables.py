@@ -57,7 +57,9 @@ SEED_TABLES = {
                                "`td3walker sweep benchmarks/sweeps/walker-fast-seeds.toml --jobs 2`, 2026-12-18",
                                SWEEP_RUNS / "walker-fast-alone"),
     "hardcore-seeds-runs": (SWEEP_RUNS / "hardcore-seeds",
-                            "`td3walker sweep benchmarks/sweeps/hardcore-seeds.toml --jobs 1`, alone, 2026-12-18", None),
+                            "seeds 3-5: `td3walker sweep benchmarks/sweeps/hardcore-seeds.toml --jobs 1`, alone, 2026-12-18; "
+                            "seed 6: the same settings by `td3walker train --preset hardcore-plus --seed 6 --set "
+                            "training.time_limit=7200`, 2026-12-21", None),
 }
 # each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
 # (the candidates' runs, the preset's runs of the same seeds, the budget in env steps, the threshold, the
@@ -97,7 +99,8 @@ PRESETS = [
     ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
      "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; seed 3 (new), 2 hours alone on a "
      "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seed 4 (new), alone on it (2.49M): 293.1, "
-     "8% falls; seed 5 (new), on it (2.51M): 278.4, 11% falls"),
+     "8% falls; seed 5 (new), on it (2.51M): 278.4, 11% falls; seed 6 (new), on a fast host (its 2.65M in 1 h 58 min): "
+     "302.6, 5% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k; weight average of the policies from 150k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
