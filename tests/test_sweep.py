@@ -15,7 +15,7 @@ import pytest
 from safetensors.numpy import load_file
 
 from td3walker.config import ConfigError
-from td3walker.sweep import check_kept, trained_steps
+from td3walker.sweep import STOP_NAME, check_kept, trained_steps
 from td3walker.sweep_file import parse_sweep
 from td3walker.sweep_report import RunRow, render, sweep_report, variant_row
 
@@ -231,7 +231,7 @@ def test_a_sweep_interrupted_and_run_again_finishes_the_same_runs(finished_sweep
     os.kill(worker, signal.SIGSTOP)
     try:
         driver.send_signal(signal.SIGINT)  # Ctrl-C
-        wait_for(lambda: (out / ".stop").exists(), what="the driver asking its runs to stop")
+        wait_for(lambda: (out / STOP_NAME).exists(), what="the driver asking its runs to stop")
     finally:
         os.kill(worker, signal.SIGCONT)
     stdout, _ = driver.communicate(timeout=600)
