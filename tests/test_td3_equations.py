@@ -274,7 +274,7 @@ def test_the_learning_rates_fall_linearly_from_lr_decay_from_and_then_stay():
 
 def test_a_scheduled_step_is_adams_at_the_learning_rate_in_force(rng):
     """Adam's first step moves each parameter by its learning rate: with a schedule, by the rate in
-    force at the state's update count; before the fall begins, exactly as without a schedule."""
+    force at the state's update count; before the fall begins, the same step as without a schedule."""
     batch = replay_lib.sample(filled_replay(rng), jax.random.PRNGKey(1), BATCH)
     plain = make_spec(actor_lr=3e-4, critic_lr=2e-3, policy_delay=1, learning_starts=100)
     spec = dataclasses.replace(plain, lr_decay_from=1100, lr_decay_steps=2000, lr_final_fraction=0.1)
@@ -294,6 +294,22 @@ def test_a_scheduled_step_is_adams_at_the_learning_rate_in_force(rng):
             np.testing.assert_allclose(steps[steps > 0], lr * fraction, rtol=0.02)
     for a, b in zip(jax.tree.leaves(one_group(spec, 999)), jax.tree.leaves(one_group(plain, 999))):
         np.testing.assert_array_equal(a, b)  # env step 1099: the fall has not begun
+
+
+def test_a_schedule_before_its_fall_differs_from_none_only_by_rounding(rng):
+    """Compiled in run_updates' loop, a schedule's multiply by 1 changes how XLA fuses Adam's step:
+    the numbers part from the plain recipe's at rounding level (so a from-scratch run with a schedule
+    drifts off like another seed; a branch at the fall is the paired comparison), and no further."""
+    replay = filled_replay(rng)
+    plain = make_spec(hidden_width=64, policy_delay=2, learning_starts=100)
+    spec = dataclasses.replace(plain, lr_decay_from=10**7, lr_decay_steps=10**6, lr_final_fraction=0.1)
+    after = [jax.jit(lambda s, r, spec=spec: td3.run_updates(spec, s, r, 10, 20))(
+        td3.init(spec, jax.random.PRNGKey(3)), replay)[0] for spec in (plain, spec)]
+    moved = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(
+        jax.tree.leaves(after[0].critic), jax.tree.leaves(td3.init(plain, jax.random.PRNGKey(3)).critic)))
+    assert moved > 1e-3  # 20 critic steps at 1e-3 moved the weights
+    for a, b in zip(jax.tree.leaves(after[0]), jax.tree.leaves(after[1])):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
 
 
 def test_run_updates_counts_exactly(state, rng):
