@@ -68,6 +68,9 @@ SCREEN_TABLES = {
     "fast-candidates": (SWEEP_RUNS / "fast-candidates", SWEEP_RUNS / "walker-fast-seeds", 60_000, 300.0,
                         ("fast-resets-20k", "fast-utd6-resets-20k", "fast-utd6", "fast-simba"),
                         "`td3walker sweep benchmarks/sweeps/fast-candidates-60k.toml --jobs 2`, 2026-12-18"),
+    "fast-starts": (SWEEP_RUNS / "fast-starts", SWEEP_RUNS / "walker-fast-seeds", 60_000, 300.0,
+                    ("fast-starts-5k", "fast-starts-2k"),
+                    "`td3walker sweep benchmarks/sweeps/fast-starts-60k.toml --jobs 2`, 2026-12-22"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
