@@ -302,13 +302,18 @@ def test_a_schedule_before_its_fall_differs_from_none_only_by_rounding(rng):
     drifts off like another seed; a branch at the fall is the paired comparison), and no further."""
     replay = filled_replay(rng)
     plain = make_spec(hidden_width=64, policy_delay=2, learning_starts=100)
-    spec = dataclasses.replace(plain, lr_decay_from=10**7, lr_decay_steps=10**6, lr_final_fraction=0.1)
-    after = [jax.jit(lambda s, r, spec=spec: td3.run_updates(spec, s, r, 10, 20))(
-        td3.init(spec, jax.random.PRNGKey(3)), replay)[0] for spec in (plain, spec)]
-    moved = max(float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in zip(
-        jax.tree.leaves(after[0].critic), jax.tree.leaves(td3.init(plain, jax.random.PRNGKey(3)).critic)))
+    scheduled = dataclasses.replace(plain, lr_decay_from=10**7, lr_decay_steps=10**6, lr_final_fraction=0.1)
+
+    def ten_groups(spec):
+        start = td3.init(spec, jax.random.PRNGKey(3))
+        return start, jax.jit(lambda s, r: td3.run_updates(spec, s, r, 10, 20))(start, replay)[0]
+
+    start, after_plain = ten_groups(plain)
+    _, after_scheduled = ten_groups(scheduled)
+    moved = max(float(np.abs(np.asarray(a) - np.asarray(b)).max())
+                for a, b in zip(jax.tree.leaves(after_plain.critic), jax.tree.leaves(start.critic)))
     assert moved > 1e-3  # 20 critic steps at 1e-3 moved the weights
-    for a, b in zip(jax.tree.leaves(after[0]), jax.tree.leaves(after[1])):
+    for a, b in zip(jax.tree.leaves(after_plain), jax.tree.leaves(after_scheduled)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
 
 
