@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP, BipedalWalker
 from gymnasium.envs.box2d.lunar_lander import LunarLander
 
-from td3walker.envs import make_env, outcome_reader
+from td3walker.envs import lander_outcome, make_env, outcome_reader, walker_outcome
 from td3walker.errors import TD3WalkerError
 from td3walker.evaluate import EvalResult, run_episodes
 
@@ -49,29 +49,34 @@ def where_it_fell(walker, reach: float = REACH) -> str:
     return best
 
 
+def walker_failure(walker: BipedalWalker) -> str:
+    return f"fall: {where_it_fell(walker)}" if walker.hardcore else "fall"
+
+
+def lander_failure(lander: LunarLander) -> str:
+    return LANDER[2] if lander.game_over else LANDER[3]  # gymnasium's game_over: its hull touched the moon
+
+
+# for each task envs.OUTCOMES reads, keyed by its reader: the ways its episodes end (its success, the time
+# limit, its failures), and what the failure that just ended an episode is called
+ENDINGS = {walker_outcome: (lambda walker: HARDCORE if walker.hardcore else WALKER, walker_failure),
+           lander_outcome: (lambda lander: LANDER, lander_failure)}
+
+
+def endings(env):
+    """(the task's outcomes, its failure namer), each called on the unwrapped env; None for a task td3walker
+    does not read (not in envs.OUTCOMES)."""
+    known = outcome_reader(env)
+    return ENDINGS[known[0]] if known else None
+
+
 def reads(env_id: str) -> bool:
-    """Whether ``evaluate_by_outcome`` can say how the episodes of ``env_id`` end (the tasks of envs.OUTCOMES)."""
+    """Whether ``evaluate_by_outcome`` can say how the episodes of ``env_id`` end."""
     env = make_env(env_id)
     try:
-        return outcome_reader(env) is not None
+        return endings(env) is not None
     finally:
         env.close()
-
-
-def outcomes(task, env_id: str) -> tuple[str, ...]:
-    """The ways an episode of ``task`` (an unwrapped env) can end: its success, the time limit, its failures."""
-    if isinstance(task, BipedalWalker):
-        return HARDCORE if task.hardcore else WALKER
-    if isinstance(task, LunarLander):
-        return LANDER
-    raise TD3WalkerError(f"--by-outcome reads how a BipedalWalker or a LunarLander episode ended, not '{env_id}'")
-
-
-def failure(task) -> str:
-    """What the failure that just ended ``task``'s episode is called."""
-    if isinstance(task, LunarLander):  # gymnasium's game_over: its hull touched the moon
-        return LANDER[2] if task.game_over else LANDER[3]
-    return f"fall: {where_it_fell(task)}" if task.hardcore else "fall"
 
 
 @dataclass(frozen=True)
@@ -85,11 +90,14 @@ class OutcomeRow:
 
 def evaluate_by_outcome(policy, env_id: str, episodes: int, seed: int) -> tuple[EvalResult, list[OutcomeRow]]:
     """Play the episodes as ``evaluate`` does and say how each ended (a BipedalWalker or a LunarLander)."""
-    names: list[str] = []  # the task's outcomes, read at the first episode's end
+    if not reads(env_id):
+        raise TD3WalkerError(f"--by-outcome reads how a BipedalWalker or a LunarLander episode ended, not '{env_id}'")
+    names: list[str] = []  # the task's outcomes, read at the first episode's end (hardcore's differ from v3's)
     failures: dict[int, str] = {}  # what each episode's failure, if it failed, is called
 
     def record(i: int, env) -> None:
-        names[:] = outcomes(env.unwrapped, env_id)
+        task_outcomes, failure = endings(env)
+        names[:] = task_outcomes(env.unwrapped)
         failures[i] = failure(env.unwrapped)
 
     result = run_episodes(policy, env_id, episodes, seed, policy=policy, on_episode_end=record)

@@ -58,7 +58,7 @@ def test_a_lander_crash_is_the_failure_its_landing_the_success_and_a_time_out_ne
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_by_outcome_tells_a_crash_on_the_hull_from_one_off_the_screen(seed):
-    from td3walker.outcomes import LANDER, failure, outcomes
+    from td3walker.outcomes import LANDER, endings
 
     for pilot, name in ((free_fall, "crash: on its hull"), (off_screen, "crash: off the screen")):
         env = make_env(LUNAR)
@@ -66,16 +66,24 @@ def test_by_outcome_tells_a_crash_on_the_hull_from_one_off_the_screen(seed):
         terminated = truncated = False
         while not (terminated or truncated):
             obs, reward, terminated, truncated, info = env.step(pilot(env, obs))
+        outcomes, failure = endings(env)
         assert info["fell"] and reward == -100 and failure(env.unwrapped) == name
-        assert outcomes(env.unwrapped, LUNAR) == LANDER
+        assert outcomes(env.unwrapped) == LANDER
     assert LANDER == ("landing", "time limit", "crash: on its hull", "crash: off the screen")
 
 
 def test_by_outcome_reads_the_walkers_and_the_lander_and_says_so_of_no_other_task():
-    from td3walker.outcomes import reads
+    from td3walker.envs import OUTCOMES
+    from td3walker.outcomes import ENDINGS, HARDCORE, WALKER, endings, reads
 
     assert [reads(env_id) for env_id in ("BipedalWalker-v3", "BipedalWalkerHardcore-v3", LUNAR, "Pendulum-v1")] \
         == [True, True, True, False]
+    assert {reader for _, reader, _ in OUTCOMES} == set(ENDINGS)  # every task whose outcome envs reads is named here
+    for env_id, names in (("BipedalWalker-v3", WALKER), ("BipedalWalkerHardcore-v3", HARDCORE)):
+        env = make_env(env_id)
+        outcomes, _ = endings(env)
+        assert outcomes(env.unwrapped) == names
+        env.close()
 
 
 def test_the_training_wrappers_on_the_lander_penalise_a_crash_and_bootstrap_a_landing():
