@@ -222,7 +222,10 @@ def _add_presets(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from td3walker import __version__
+
     parser = _Parser(prog="td3walker", description="TD3 for BipedalWalker: train, evaluate, watch.")
+    parser.add_argument("--version", action="version", version=f"td3walker {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
 
     _add_train(sub)

@@ -78,6 +78,15 @@ def test_evaluate_reads_the_run(walker_run, capsys):
     assert "1 episodes (seeds 4..4)" in out and f"mean {final.mean:.1f}" in out and f"falls {final.fall_rate:.0%}" in out
 
 
+def test_version_is_the_installed_packages(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out == f"td3walker {version('td3walker')}\n" == f"td3walker {td3walker.__version__}\n"
+
+
 def test_presets_lists_each(capsys):
     assert main(["presets"]) == 0
     out = capsys.readouterr().out
