@@ -71,6 +71,9 @@ SCREEN_TABLES = {
     "fast-starts": (SWEEP_RUNS / "fast-starts", SWEEP_RUNS / "walker-fast-seeds", 60_000, 300.0,
                     ("fast-starts-5k", "fast-starts-2k"),
                     "`td3walker sweep benchmarks/sweeps/fast-starts-60k.toml --jobs 2`, 2026-12-22"),
+    "fast-sooner": (SWEEP_RUNS / "fast-sooner", SWEEP_RUNS / "walker-fast-seeds", 40_000, 300.0,
+                    ("sooner-quiet", "sooner-fall100"),
+                    "`td3walker sweep benchmarks/sweeps/fast-sooner-40k.toml --jobs 2`, 2026-12-22"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
