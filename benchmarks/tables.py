@@ -74,6 +74,9 @@ SCREEN_TABLES = {
     "fast-sooner": (SWEEP_RUNS / "fast-sooner", SWEEP_RUNS / "walker-fast-seeds", 40_000, 300.0,
                     ("sooner-quiet", "sooner-fall100"),
                     "`td3walker sweep benchmarks/sweeps/fast-sooner-40k.toml --jobs 2`, 2026-12-22"),
+    "fast-ema": (SWEEP_RUNS / "fast-ema", SWEEP_RUNS / "walker-fast-seeds", 30_000, 300.0,
+                 ("sooner-ema-2560", "sooner-ema-640"),
+                 "`td3walker sweep benchmarks/sweeps/fast-ema-30k.toml --jobs 2`, 2026-12-22"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
