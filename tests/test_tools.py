@@ -111,8 +111,11 @@ def test_a_fall_is_put_down_to_the_nearest_obstacle_within_reach_else_open_groun
     assert where_it_fell(at(left + (REACH - 0.5) * TERRAIN_STEP)) != "open ground"  # still within reach
 
 
-def test_by_outcome_refuses_a_task_it_does_not_know(tmp_path, capsys):
+def test_by_outcome_refuses_a_task_it_does_not_know_before_playing(tmp_path, capsys, monkeypatch):
+    import td3walker.outcomes
+
     path = random_policy(np.random.default_rng(4), obs=3, act=1).save(tmp_path / "p.safetensors", env_id="Pendulum-v1")
+    monkeypatch.setattr(td3walker.outcomes, "run_episodes", lambda *args, **kwargs: pytest.fail("an episode was played"))
     assert main(["evaluate", str(path), "--episodes", "1", "--by-outcome"]) == 2
     assert "--by-outcome reads how a BipedalWalker or a LunarLander episode ended, not 'Pendulum-v1'" in capsys.readouterr().err
 
