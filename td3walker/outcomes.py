@@ -10,6 +10,7 @@ span along the course is within ``reach`` terrain steps of the hull, else to ope
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_STEP, BipedalWalker
@@ -70,13 +71,19 @@ def endings(env):
     return ENDINGS[known[0]] if known else None
 
 
-def reads(env_id: str) -> bool:
-    """Whether ``evaluate_by_outcome`` can say how the episodes of ``env_id`` end."""
+def task_endings(env_id: str) -> tuple[tuple[str, ...], Callable[[object], str]] | None:
+    """(the ways an episode of ``env_id`` ends, its failure namer), or None for a task td3walker does not read."""
     env = make_env(env_id)
     try:
-        return endings(env) is not None
+        known = endings(env)
+        return None if known is None else (known[0](env.unwrapped), known[1])
     finally:
         env.close()
+
+
+def reads(env_id: str) -> bool:
+    """Whether ``evaluate_by_outcome`` can say how the episodes of ``env_id`` end."""
+    return task_endings(env_id) is not None
 
 
 @dataclass(frozen=True)
@@ -90,14 +97,13 @@ class OutcomeRow:
 
 def evaluate_by_outcome(policy, env_id: str, episodes: int, seed: int) -> tuple[EvalResult, list[OutcomeRow]]:
     """Play the episodes as ``evaluate`` does and say how each ended (a BipedalWalker or a LunarLander)."""
-    if not reads(env_id):
+    known = task_endings(env_id)
+    if known is None:
         raise TD3WalkerError(f"--by-outcome reads how a BipedalWalker or a LunarLander episode ended, not '{env_id}'")
-    names: list[str] = []  # the task's outcomes, read at the first episode's end (hardcore's differ from v3's)
+    names, failure = known
     failures: dict[int, str] = {}  # what each episode's failure, if it failed, is called
 
     def record(i: int, env) -> None:
-        task_outcomes, failure = endings(env)
-        names[:] = task_outcomes(env.unwrapped)
         failures[i] = failure(env.unwrapped)
 
     result = run_episodes(policy, env_id, episodes, seed, policy=policy, on_episode_end=record)
