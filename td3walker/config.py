@@ -203,10 +203,10 @@ class TD3Config:
         return tomli_w.dumps(self.to_dict())
 
 
-# One line per key for the config reference (docs/hooks/config_reference.py renders it with each
+# One line per key for the config reference (benchmarks/tables.py renders it into docs/config.md with each
 # key's type, default and the rules validate() applies; tests/test_config.py checks every key has one).
 DESCRIPTIONS = {
-    "env.id": "the gymnasium task to train on; any task with Box observations and actions",
+    "env.id": "the gymnasium task to train on; any task with Box actions and flat (1-D) Box observations",
     "env.fall_reward": "reward a failure (a walker's fall, a lander's crash) earns in training, "
                        "instead of gymnasium's -100 (the paper: -1); evaluations keep the true reward",
     "env.terminal_on_fall_only": "only a failure is terminal: a time-out or a success (goal, landing) "
