@@ -77,6 +77,9 @@ SCREEN_TABLES = {
     "fast-ema": (SWEEP_RUNS / "fast-ema", SWEEP_RUNS / "walker-fast-seeds", 30_000, 300.0,
                  ("sooner-ema-2560", "sooner-ema-640"),
                  "`td3walker sweep benchmarks/sweeps/fast-ema-30k.toml --jobs 2`, 2026-12-22"),
+    "fast-sooner-6x": (SWEEP_RUNS / "fast-sooner-6x", SWEEP_RUNS / "walker-fast-seeds", 40_000, 300.0,
+                       ("sooner-6x",),
+                       "`td3walker sweep benchmarks/sweeps/fast-sooner-6x-40k.toml --jobs 1`, 2026-12-22"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
