@@ -72,8 +72,9 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
     the same config); every array's name and shape must match. Returns (learner, replay,
     loop metadata, loop arrays)."""
     meta, tensors = _read(path, with_arrays=True)
-    if meta["replay_capacity"] != capacity:
-        raise CheckpointError(f"{path}: replay capacity {meta['replay_capacity']} differs from the config's {capacity}")
+    stored_capacity = meta["replay_capacity"]
+    if stored_capacity > capacity:
+        raise CheckpointError(f"{path}: replay capacity {stored_capacity} is above the config's {capacity}")
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     restored = []
     for key_path, leaf in leaves:
@@ -83,15 +84,20 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
         restored.append(jnp.asarray(tensors[name], dtype=leaf.dtype))
     state = jax.tree_util.tree_unflatten(treedef, restored)
     arrays = {}
+    # a larger buffer (a branch's) takes a full ring oldest first, so that it fills on from there
+    grow = stored_capacity < capacity and int(tensors.get("replay.size", 0)) == stored_capacity
+    first = int(tensors.get("replay.position", 0)) if grow else 0
     for name, blank in replay_lib.empty_numpy(capacity, *_replay_dims(template)).items():
         stored = tensors.get(f"replay.{name}")
         if stored is None or stored.shape[1:] != blank.shape[1:]:
             raise CheckpointError(f"{path}: replay '{name}' is missing or has the wrong shape")
         if blank.ndim:
-            blank[: len(stored)] = stored
+            blank[: len(stored)] = np.roll(stored, -first, axis=0)
             arrays[name] = blank
         else:
             arrays[name] = stored
+    if stored_capacity < capacity:  # the next transition goes after the stored ones, not over the oldest
+        arrays["position"] = np.asarray(arrays["size"], np.int32)
     loop_arrays = {name[len("loop."):]: value for name, value in tensors.items() if name.startswith("loop.")}
     return state, replay_lib.from_numpy(arrays), meta["loop"], loop_arrays
 

@@ -43,7 +43,6 @@ BRANCH_FIXED = {  # settings a branch cannot change, and why
     "algorithm.hidden_width": "the checkpoint's array shapes",
     "algorithm.hidden_depth": "the checkpoint's array shapes",
     "algorithm.critic_layer_norm": "what the checkpoint's critics compute",
-    "algorithm.replay_size": "the checkpoint's array shapes",
     "algorithm.learning_starts": "the update count, counted from it",
     "algorithm.updates_per_step": "the update count, counted with it",
     "training.seed": "the evaluation episodes",
@@ -426,6 +425,9 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
         config = config.override(key, value)
     old, new = base.flat(), config.flat()
     fixed = [f"{key} (it fixes {why})" for key, why in BRANCH_FIXED.items() if old[key] != new[key]]
+    if new["algorithm.replay_size"] < old["algorithm.replay_size"]:
+        fixed.append(f"algorithm.replay_size to less than {old['algorithm.replay_size']} (it can only grow: "
+                     f"the checkpoint's buffer holds that many transitions)")
     if fixed:
         raise TD3WalkerError(f"a branch cannot change {'; '.join(fixed)}")
     if config.training.total_steps <= at["env_steps"]:

@@ -56,8 +56,8 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
     truncated.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
     with pytest.raises(CheckpointError, match="corrupt or truncated"):
         checkpoint.load(truncated, template, 300)
-    with pytest.raises(CheckpointError, match="replay capacity"):
-        checkpoint.load(path, template, 999)
+    with pytest.raises(CheckpointError, match="replay capacity 300 is above the config's 299"):
+        checkpoint.load(path, template, 299)
     from safetensors.numpy import save_file
     for meta, message in (({"format": "td3walker-checkpoint-1", "replay_capacity": 300}, "missing loop"),
                           ([1], "not a td3walker checkpoint")):

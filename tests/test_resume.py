@@ -289,6 +289,35 @@ def test_a_branch_can_let_the_learning_rates_fall_and_a_fall_to_zero_stops_learn
 
 
 @pytest.mark.slow
+def test_a_branch_that_grows_an_unfilled_replay_buffer_is_the_run_trained_with_the_larger_one(tmp_path):
+    td3walker.train(config().override("training.total_steps", 2000), tmp_path / "source", tensorboard=False)
+    td3walker.branch(tmp_path / "source", tmp_path / "grown",
+                     {"algorithm.replay_size": 20_000, "training.total_steps": 3000}, tensorboard=False)
+    larger = config().override("algorithm.replay_size", 20_000).override("training.total_steps", 3000)
+    td3walker.train(larger, tmp_path / "straight", tensorboard=False)
+    loop_a, loop_b = assert_same_arrays(tmp_path / "grown", tmp_path / "straight")
+    assert loop_a["env_steps"] == loop_b["env_steps"] == 3000
+
+
+def test_a_branch_that_grows_a_full_replay_buffer_keeps_every_transition_oldest_first(tmp_path):
+    # 650 env steps through a ring of 300: it holds steps 350-649, the oldest at its write position 50
+    source = config().override("algorithm.replay_size", 300).override("algorithm.learning_starts", 100) \
+        .override("training.total_steps", 650).override("training.eval_every", 0)
+    td3walker.train(source, tmp_path / "source", tensorboard=False)
+    ring, _ = read_checkpoint(tmp_path / "source")
+    assert int(ring["replay.size"]) == 300 and int(ring["replay.position"]) == 50
+    td3walker.branch(tmp_path / "source", tmp_path / "grown",
+                     {"algorithm.replay_size": 1000, "training.total_steps": 800}, tensorboard=False)
+    grown, _ = read_checkpoint(tmp_path / "grown")
+    assert int(grown["replay.size"]) == 450 and int(grown["replay.position"]) == 450
+    obs, next_obs = grown["replay.obs"], grown["replay.next_obs"]
+    assert sorted(map(tuple, obs[:300])) == sorted(map(tuple, ring["replay.obs"]))  # the ring's 300, then 150 new
+    # one trajectory in order: each transition starts where the one before it ended, except where
+    # Pendulum's 200-step episodes begin (env steps 400 and 600: rows 50 and 250)
+    breaks = [k for k in range(449) if not np.array_equal(next_obs[k], obs[k + 1])]
+    assert breaks == [49, 249]
+
+
 def test_resume_rebuilds_an_unfinished_bipedal_walker_episode_exactly(tmp_path):
     # the Box2D world of a resumed run is new; the straight run's has played the episodes before
     walker = config().override("env.id", "BipedalWalker-v3").override("training.eval_every", 0)
@@ -354,12 +383,14 @@ def test_branch_bad_input(tmp_path, capsys):
     td3walker.train(config().override("training.total_steps", 600).override("training.eval_every", 0), source,
                     tensorboard=False)
     changed = {"env.id": "MountainCarContinuous-v0", "algorithm.hidden_width": 64, "algorithm.hidden_depth": 3,
-               "algorithm.replay_size": 20_000, "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0,
+               "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0,
                "training.seed": 5, "algorithm.critic_layer_norm": True}
     assert sorted(changed) == sorted(BRANCH_FIXED)
     for key, value in changed.items():
         with pytest.raises(TD3WalkerError, match=f"cannot change {key} "):
             td3walker.branch(source, tmp_path / "b", {key: value, "training.total_steps": 1000})
+    with pytest.raises(TD3WalkerError, match="cannot change algorithm.replay_size to less than 10000 .it can only grow"):
+        td3walker.branch(source, tmp_path / "b", {"algorithm.replay_size": 9_999, "training.total_steps": 1000})
     with pytest.raises(TD3WalkerError, match="nothing to train: training.total_steps 600"):
         td3walker.branch(source, tmp_path / "b", {"algorithm.tau": 0.01})
     with pytest.raises(TD3WalkerError, match="or inside it"):
