@@ -288,7 +288,6 @@ def test_a_branch_can_let_the_learning_rates_fall_and_a_fall_to_zero_stops_learn
     assert not np.array_equal(after["learner.actor_target[0]['w']"], before["learner.actor_target[0]['w']"])
 
 
-@pytest.mark.slow
 def test_a_branch_that_grows_an_unfilled_replay_buffer_is_the_run_trained_with_the_larger_one(tmp_path):
     td3walker.train(config().override("training.total_steps", 2000), tmp_path / "source", tensorboard=False)
     td3walker.branch(tmp_path / "source", tmp_path / "grown",
@@ -318,6 +317,7 @@ def test_a_branch_that_grows_a_full_replay_buffer_keeps_every_transition_oldest_
     assert breaks == [49, 249]
 
 
+@pytest.mark.slow
 def test_resume_rebuilds_an_unfinished_bipedal_walker_episode_exactly(tmp_path):
     # the Box2D world of a resumed run is new; the straight run's has played the episodes before
     walker = config().override("env.id", "BipedalWalker-v3").override("training.eval_every", 0)
