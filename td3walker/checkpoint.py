@@ -84,20 +84,22 @@ def load(path: Path, template: LearnerState, capacity: int) -> tuple[LearnerStat
         restored.append(jnp.asarray(tensors[name], dtype=leaf.dtype))
     state = jax.tree_util.tree_unflatten(treedef, restored)
     arrays = {}
-    # a larger buffer (a branch's) takes a full ring oldest first, so that it fills on from there
-    grow = stored_capacity < capacity and int(tensors.get("replay.size", 0)) == stored_capacity
-    first = int(tensors.get("replay.position", 0)) if grow else 0
     for name, blank in replay_lib.empty_numpy(capacity, *_replay_dims(template)).items():
         stored = tensors.get(f"replay.{name}")
-        if stored is None or stored.shape[1:] != blank.shape[1:]:
+        if stored is None or stored.ndim != blank.ndim or stored.shape[1:] != blank.shape[1:]:
             raise CheckpointError(f"{path}: replay '{name}' is missing or has the wrong shape")
         if blank.ndim:
-            blank[: len(stored)] = np.roll(stored, -first, axis=0)
+            blank[: len(stored)] = stored
             arrays[name] = blank
         else:
             arrays[name] = stored
-    if stored_capacity < capacity:  # the next transition goes after the stored ones, not over the oldest
-        arrays["position"] = np.asarray(arrays["size"], np.int32)
+    if stored_capacity < capacity:  # a branch's larger buffer: a full ring oldest first, then filled on after it
+        size, oldest = int(arrays["size"]), int(arrays["position"])
+        if size == stored_capacity and oldest:
+            for value in arrays.values():
+                if value.ndim:
+                    value[:size] = np.roll(value[:size], -oldest, axis=0)
+        arrays["position"] = np.asarray(size, np.int32)
     loop_arrays = {name[len("loop."):]: value for name, value in tensors.items() if name.startswith("loop.")}
     return state, replay_lib.from_numpy(arrays), meta["loop"], loop_arrays
 

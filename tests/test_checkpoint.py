@@ -72,6 +72,16 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
     wider = td3.init(pendulum_spec(hidden_width=16), jax.random.PRNGKey(0))
     with pytest.raises(CheckpointError, match="wrong shape"):
         checkpoint.load(path, wider, 300)
+    from safetensors import safe_open
+    from safetensors.numpy import load_file
+    with safe_open(str(path), framework="numpy") as f:
+        metadata = f.metadata()
+    tensors = load_file(str(path))
+    tensors["replay.size"] = np.zeros(2, np.int32)  # a count that is not one number
+    save_file(tensors, str(tmp_path / "sizes.safetensors"), metadata=metadata)
+    for capacity in (300, 400):  # as it is, and grown by a branch
+        with pytest.raises(CheckpointError, match="replay 'size' is missing or has the wrong shape"):
+            checkpoint.load(tmp_path / "sizes.safetensors", template, capacity)
 
 
 def test_write_is_atomic(tmp_path, monkeypatch):
