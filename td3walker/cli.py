@@ -294,13 +294,10 @@ def train_config(args) -> "TD3Config":
         config = config.override("env.id", args.env)
     if args.config:
         config = TD3Config.from_toml(args.config, base=config)
-    for text in args.overrides:
-        config = config.override(*parse_override(text))
-    for key, value in (("training.seed", args.seed), ("training.total_steps", args.steps),
-                       ("training.eval_every", args.eval_every), ("training.time_limit", args.time_limit)):
-        if value is not None:
-            config = config.override(key, value)
-    return config
+    flags = (("training.seed", args.seed), ("training.total_steps", args.steps),
+             ("training.eval_every", args.eval_every), ("training.time_limit", args.time_limit))
+    return config.overrides([parse_override(text) for text in args.overrides]
+                            + [(key, value) for key, value in flags if value is not None])
 
 
 def _report(result) -> int:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -187,10 +188,18 @@ class TD3Config:
 
     def override(self, key: str, value: Any) -> TD3Config:
         """Return a copy with one ``section.key`` set; ``value`` may be a string from the CLI."""
-        section, _, name = key.partition(".")
-        if not name:
-            raise ConfigError(f"--set {key}: expected SECTION.KEY=VALUE, e.g. algorithm.tau=0.01")
-        return TD3Config.from_dict({section: {name: value}}, base=self, source="--set")
+        return self.overrides([(key, value)])
+
+    def overrides(self, changes: Iterable[tuple[str, Any]]) -> TD3Config:
+        """Return a copy with every ``(section.key, value)`` set (a later one wins), checked once all are
+        set: settings that depend on each other change together, in any order."""
+        nested: dict[str, dict[str, Any]] = {}
+        for key, value in changes:
+            section, _, name = key.partition(".")
+            if not name:
+                raise ConfigError(f"--set {key}: expected SECTION.KEY=VALUE, e.g. algorithm.tau=0.01")
+            nested.setdefault(section, {})[name] = value
+        return TD3Config.from_dict(nested, base=self, source="--set")
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return dataclasses.asdict(self)

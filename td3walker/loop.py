@@ -421,8 +421,7 @@ def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, obj
         raise TD3WalkerError(f"{ARG} {run_dir} already exists and is not an empty directory", argument="run_dir")
     base = TD3Config.from_toml(source / CONFIG_NAME)
     config = TD3Config.from_toml(config_file, base=base) if config_file is not None else base
-    for key, value in changes or []:
-        config = config.override(key, value)
+    config = config.overrides(changes or [])
     old, new = base.flat(), config.flat()
     fixed = [f"{key} (it fixes {why})" for key, why in BRANCH_FIXED.items() if old[key] != new[key]]
     if new["algorithm.replay_size"] < old["algorithm.replay_size"]:

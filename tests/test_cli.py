@@ -164,6 +164,8 @@ def test_without_a_terminal_progress_is_a_line_per_evaluation(tmp_path, capsys):
      "'noise.sigma_final' must be <= noise.sigma (0.2) with the exponential schedule"),
     (["train", "--preset", "hardcore-plus", "--eval-every", "0"],
      "'training.average_from' must be 0 when training.eval_every is 0"),
+    (["train", "--preset", "hardcore-plus", "--set", "training.eval_every=0", "--set", "training.average_from=1"],
+     "'training.average_from' must be 0 when training.eval_every is 0"),
     (["train", "--set", "algorithm.simba_critics=true"], "'algorithm.simba_critics' was removed from td3walker"),
     (["train", "--set", "algorithm.reset_every=20000"], "'algorithm.reset_every' was removed from td3walker"),
     (["train", "--seed", "x"], "--seed: expected an integer >= 0"),

@@ -201,3 +201,18 @@ def test_a_run_trained_with_a_removed_switch_still_tells_its_task(tmp_path):
             env_id_of(path)
     with pytest.raises(ConfigError, match="not found"):
         env_id_of(tmp_path / "none.toml")
+
+
+def test_settings_that_depend_on_each_other_change_together_in_any_order():
+    """Each --set is checked once all are in: turning evaluations off with the average off is one change."""
+    from td3walker.cli import build_parser, train_config
+
+    for order in (["training.eval_every=0", "training.average_from=0"],
+                  ["training.average_from=0", "training.eval_every=0"]):
+        argv = ["train", "--preset", "hardcore-plus"] + [word for text in order for word in ("--set", text)]
+        config = train_config(build_parser().parse_args(argv))
+        assert (config.training.eval_every, config.training.average_from) == (0, 0)
+    config = TD3Config.preset("hardcore-plus").overrides([("algorithm.tau", 0.01), ("algorithm.tau", 0.02)])
+    assert config.algorithm.tau == 0.02  # a later one wins
+    with pytest.raises(ConfigError, match="'training.average_from' must be 0 when training.eval_every is 0"):
+        TD3Config.preset("hardcore-plus").overrides([("training.eval_every", 0)])
