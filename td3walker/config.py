@@ -41,6 +41,7 @@ REMOVED_KEYS = {
     "algorithm.n_step": 1,
     "algorithm.reset_every": 0,
     "algorithm.simba_critics": False,
+    "algorithm.lap": False,  # in a branch only, never landed (docs/tried.md)
     "noise.beta": 0.0,
 }
 

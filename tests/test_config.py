@@ -146,7 +146,7 @@ def test_config_is_frozen_and_override_returns_a_new_one():
     ("env.reward_scale", 1.0, 5.0), ("env.obs_history", 1, 4), ("algorithm.keep_successes_every", 1, 5),
     ("algorithm.fork_model_width", 0, 256), ("algorithm.fork_fade_return", 300.0, 200.0), ("algorithm.n_step", 1, 3),
     ("algorithm.reset_every", 0, 20_000), ("algorithm.simba_critics", False, True), ("algorithm.simba_critics", False, 0),
-    ("noise.beta", 0.0, 1.0)])
+    ("algorithm.lap", False, True), ("noise.beta", 0.0, 1.0)])
 def test_a_removed_switch_loads_at_its_old_default_and_is_refused_otherwise(tmp_path, key, default, other):
     """Config files written before a switch was removed carry it at its default: they still load,
     to the same config; any other value names the key and what to do."""
