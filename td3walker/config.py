@@ -191,16 +191,16 @@ class TD3Config:
         """Return a copy with one ``section.key`` set; ``value`` may be a string from the CLI."""
         return self.overrides([(key, value)])
 
-    def overrides(self, changes: Iterable[tuple[str, Any]]) -> TD3Config:
+    def overrides(self, changes: Iterable[tuple[str, Any]], source: str = "--set") -> TD3Config:
         """Return a copy with every ``(section.key, value)`` set (a later one wins), checked once all are
-        set: settings that depend on each other change together, in any order."""
+        set: settings that depend on each other change together, in any order. Errors name ``source``."""
         nested: dict[str, dict[str, Any]] = {}
         for key, value in changes:
             section, _, name = key.partition(".")
             if not name:
                 raise ConfigError(f"--set {key}: expected SECTION.KEY=VALUE, e.g. algorithm.tau=0.01")
             nested.setdefault(section, {})[name] = value
-        return TD3Config.from_dict(nested, base=self, source="--set")
+        return TD3Config.from_dict(nested, base=self, source=source)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return dataclasses.asdict(self)

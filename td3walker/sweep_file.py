@@ -95,15 +95,13 @@ def build_config(preset: Any, overrides: dict[str, Any], source: str) -> TD3Conf
 
 def with_overrides(config: TD3Config, overrides: dict[str, Any], source: str) -> TD3Config:
     """``config`` with each "section.key" of ``overrides``; an error names ``source``."""
-    nested: dict[str, dict[str, Any]] = {}
-    for key, value in overrides.items():
-        section, _, name = key.partition(".")
+    for key in overrides:
+        _, _, name = key.partition(".")
         if not name or "." in name:
             raise ConfigError(f"{source}: '{key}' is not a setting (expected SECTION.KEY, e.g. algorithm.tau; a "
                               f"variant whose name has a '.' is written quoted: [variants.\"tau-0.01\"])")
-        nested.setdefault(section, {})[name] = value
     try:
-        return TD3Config.from_dict(nested, base=config, source=source)
+        return config.overrides(overrides.items(), source=source)
     except ConfigError as exc:  # a value out of its range is said without the file: name it
         message = str(exc)
         raise ConfigError(message if message.startswith(source) else f"{source}: {message}") from None
