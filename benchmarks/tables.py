@@ -80,6 +80,9 @@ SCREEN_TABLES = {
     "fast-sooner-6x": (SWEEP_RUNS / "fast-sooner-6x", SWEEP_RUNS / "walker-fast-seeds", 40_000, 300.0,
                        ("sooner-6x",),
                        "`td3walker sweep benchmarks/sweeps/fast-sooner-6x-40k.toml --jobs 1`, 2026-12-22"),
+    "fast-ema-100k": (SWEEP_RUNS / "fast-ema-100k", SWEEP_RUNS / "walker-fast-seeds", 100_000, 300.0,
+                      ("fast-ema-2560",),
+                      "`td3walker sweep benchmarks/sweeps/fast-ema-100k.toml --jobs 1`, 2026-12-23"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers
