@@ -198,7 +198,7 @@ class TD3Config:
         for key, value in changes:
             section, _, name = key.partition(".")
             if not name:
-                raise ConfigError(f"--set {key}: expected SECTION.KEY=VALUE, e.g. algorithm.tau=0.01")
+                raise ConfigError(f"{source} {key}: expected SECTION.KEY=VALUE, e.g. algorithm.tau=0.01")
             nested.setdefault(section, {})[name] = value
         return TD3Config.from_dict(nested, base=self, source=source)
 
