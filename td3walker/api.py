@@ -120,7 +120,8 @@ def evaluate(policy: Policy | str | Path, env_id: str | None = None, episodes: i
 def compare(policies: list[str | Path], env_id: str | None = None, episodes: int = 100, seed: int = 0):
     """Every policy on the same ``episodes`` fresh episodes (seeds ``seed`` and up), with each one's
     paired difference to the first: a list of ``td3walker.comparison.Compared``. A policy is a file, a
-    run directory, an env id, or ``"RUN_DIR@FROM:TO"`` (that window of its evaluated policies, averaged)."""
+    run directory, an env id, ``"RUN_DIR@FROM:TO"`` (that window of its evaluated policies, averaged), or
+    ``"A+B+..."`` (the mean action of those policies: an ensemble)."""
     from td3walker.comparison import compare as compare_policies
 
     if episodes < 1:

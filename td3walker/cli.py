@@ -110,8 +110,9 @@ def _add_compare(sub) -> None:
                              description="Play every policy on the same fresh episodes (episode i reset with seed "
                              "SEED+i) and give each one's paired difference to the first, with its standard error.")
     compare.add_argument("policies", nargs="+", metavar="POLICY",
-                         help="policy file, run directory, env id (its shipped policy), or RUN_DIR@FROM:TO "
-                         "(the average of the policies the run evaluated from env step FROM to TO)")
+                         help="policy file, run directory, env id (its shipped policy), RUN_DIR@FROM:TO "
+                         "(the average of the policies the run evaluated from env step FROM to TO), or A+B+... "
+                         "(the mean action of those policies: an ensemble)")
     compare.add_argument("--env", metavar="ID", help="gymnasium env id (default: the first policy's own)")
     compare.add_argument("--episodes", type=_positive_int, default=100, help="episodes (default: 100)")
     compare.add_argument("--seed", type=_non_negative_int, default=0, help="the first episode's seed (default: 0)")

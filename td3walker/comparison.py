@@ -2,8 +2,9 @@
 
 Playing every policy on the same terrain (episode i reset with seed ``seed + i``) makes the
 difference of two means far more precise than either mean: the hard courses are hard for all.
-A policy is a file, a run directory, an env id (its shipped policy), or a run's window of
-evaluated policies averaged, written ``RUN_DIR@FROM:TO`` (``td3walker average``).
+A policy is a file, a run directory, an env id (its shipped policy), a run's window of
+evaluated policies averaged, written ``RUN_DIR@FROM:TO`` (``td3walker average``), or the mean
+action of several of those, written ``A+B+...`` (an ensemble).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 from td3walker.errors import TD3WalkerError
 from td3walker.evaluate import EvalResult, evaluate_policy
-from td3walker.policy import Policy, average_evaluated_policies
+from td3walker.policy import Ensemble, Policy, average_evaluated_policies
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,19 @@ class Compared:
         return dict(self.result.summary(), policy=self.name, difference=self.difference, stderr=self.stderr)
 
 
-def resolve(spec: str) -> tuple[str, Policy]:
+def resolve(spec: str) -> tuple[str, Policy | Ensemble]:
+    """(name, policy) for a policy file, run directory, env id, ``RUN_DIR@FROM:TO``, or ``A+B+...``
+    (the mean action of those; a path that exists is a path, even with a '+' in it)."""
+    if "+" in spec and not Path(spec).exists():
+        parts = spec.split("+")
+        if "" in parts:
+            raise TD3WalkerError(f"'{spec}': an ensemble is two or more policies joined by '+', "
+                                 f"e.g. a.safetensors+b.safetensors")
+        return f"{spec} (mean action of {len(parts)})", Ensemble([resolve_one(part)[1] for part in parts])
+    return resolve_one(spec)
+
+
+def resolve_one(spec: str) -> tuple[str, Policy]:
     """(name, policy) for a policy file, run directory, env id, or ``RUN_DIR@FROM:TO``."""
     from td3walker.api import load_policy
 

@@ -207,6 +207,31 @@ def average_policies(policies: Sequence[Policy]) -> Policy:
     return Policy(layers, first.action_low, first.action_high, metadata)
 
 
+class Ensemble:
+    """The mean action of several policies of one env: ``Ensemble(members)(obs)`` is the float32
+    mean of the members' float32 actions, summed member by member (the same on every CPU). Within
+    the bounds, since each member's action is."""
+
+    def __init__(self, members: Sequence[Policy]) -> None:
+        if len(members) < 2:
+            raise PolicyFileError(f"an ensemble needs at least two policies, got {len(members)}")
+        first = members[0]
+        for i, other in enumerate(members[1:], start=1):
+            if (other.obs_dim, other.act_dim) != (first.obs_dim, first.act_dim):
+                raise PolicyFileError(f"policy {i} takes {other.obs_dim} observations and gives {other.act_dim} "
+                                      f"actions, policy 0 {first.obs_dim} and {first.act_dim}: cannot ensemble them")
+            if other.env_id != first.env_id:
+                raise PolicyFileError(f"policy {i} is for {other.env_id!r}, policy 0 for {first.env_id!r}")
+        self.members = list(members)
+
+    obs_dim = property(lambda self: self.members[0].obs_dim)
+    act_dim = property(lambda self: self.members[0].act_dim)
+    env_id = property(lambda self: self.members[0].env_id)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.mean([member(obs) for member in self.members], axis=0)
+
+
 def eval_policy_path(run_dir: str | Path, step: int) -> Path:
     """Where a run keeps the policy it evaluated at env step ``step``."""
     return Path(run_dir) / EVAL_POLICIES / f"step-{step}.safetensors"

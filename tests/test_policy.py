@@ -191,6 +191,44 @@ def test_average_policies_refuses_policies_that_do_not_match():
         average_policies([base, wide])
 
 
+def test_an_ensemble_acts_with_the_mean_of_its_members_actions():
+    from td3walker.policy import Ensemble
+
+    rng = np.random.default_rng(8)
+    members = [random_policy(rng) for _ in range(3)]
+    obs = rng.standard_normal((40, 24)) * 3
+
+    def action(policy, x):  # each member's actor, written out in float64
+        for layer in policy.layers[:-1]:
+            x = np.maximum(x @ layer["w"].astype(np.float64) + layer["b"], 0)
+        return np.tanh(x @ policy.layers[-1]["w"].astype(np.float64) + policy.layers[-1]["b"])
+
+    expected = sum(action(m, obs.astype(np.float32).astype(np.float64)) for m in members) / 3
+    ensemble = Ensemble(members)
+    got = ensemble(obs)
+    assert got.dtype == np.float32 and got.shape == (40, 4) and np.all(np.abs(got) <= 1)
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(got, members[0](obs), atol=1e-3)  # not its first member's
+    np.testing.assert_array_equal(ensemble(obs[5]), got[5])
+    assert (ensemble.obs_dim, ensemble.act_dim, ensemble.env_id) == (24, 4, "BipedalWalker-v3")
+
+
+def test_an_ensemble_refuses_one_policy_and_policies_that_do_not_match():
+    from td3walker.policy import Ensemble
+
+    rng = np.random.default_rng(9)
+    base = random_policy(rng)
+    with pytest.raises(PolicyFileError, match="at least two policies, got 1"):
+        Ensemble([base])
+    with pytest.raises(PolicyFileError, match="policy 1 takes 24 observations and gives 3 actions"):
+        Ensemble([base, random_policy(rng, act=3)])
+    other_env = random_policy(rng)
+    other_env.metadata["env_id"] = "BipedalWalkerHardcore-v3"
+    with pytest.raises(PolicyFileError, match="policy 1 is for 'BipedalWalkerHardcore-v3'"):
+        Ensemble([base, other_env])
+    Ensemble([base, random_policy(rng, hidden=(16,))])  # members may differ in width and depth
+
+
 def test_average_of_a_window_of_a_runs_evaluated_policies(tmp_path):
     from td3walker import average
 

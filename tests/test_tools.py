@@ -49,6 +49,34 @@ def test_compare_takes_a_window_of_a_runs_evaluated_policies_averaged(tmp_path, 
         assert message in err and len(err.strip().splitlines()) == 1
 
 
+def test_compare_plays_the_mean_action_of_policies_joined_by_a_plus(tmp_path, capsys):
+    from td3walker.evaluate import run_episodes
+
+    rng = np.random.default_rng(14)  # members whose episodes end in ~100 steps, not 1600
+    run = tmp_path / "run"
+    members = write_run_policies(run, rng, (1000, 2000, 3000))
+    single = random_policy(rng).save(tmp_path / "single.safetensors", env_id="BipedalWalker-v3")
+    plus = td3walker.load_policy(single).save(tmp_path / "a+b.safetensors")  # a path that exists is a path
+    window = td3walker.average(run, 2000, 3000)
+    compared = td3walker.compare([plus, f"{run}@2000:3000+{single}", f"{run}@1000:1000+{run}@2000:3000+{single}"],
+                                 episodes=2, seed=60)
+    assert compared[0].name == str(plus) and "(mean action of 2)" in compared[1].name
+    for row, parts in ((compared[1], [window, td3walker.load_policy(single)]),
+                       (compared[2], [members[1000], window, td3walker.load_policy(single)])):
+        mean_action = lambda obs: sum(p(obs) for p in parts) / len(parts)  # noqa: E731
+        played = run_episodes(mean_action, "BipedalWalker-v3", 2, 60)
+        np.testing.assert_allclose(row.result.returns, played.returns, rtol=1e-4)
+    assert compared[1].result.returns != compared[0].result.returns
+    assert main(["compare", str(single), f"{single}+BipedalWalker-v3", "--episodes", "1"]) == 0
+    assert "(mean action of 2)" in capsys.readouterr().out
+    for bad, message in ((f"{single}+", "two or more policies joined by '+'"),
+                         (f"{single}+{tmp_path}/none.safetensors", "policy not found"),
+                         (f"{single}+LunarLanderContinuous-v3", "policy 1 takes 8 observations and gives 2 actions, policy 0 24 and 4")):
+        assert main(["compare", bad]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+
+
 @pytest.mark.parametrize("env_id, names", [
     ("BipedalWalkerHardcore-v3", ("goal", "time limit", "fall: stump", "fall: stairs", "fall: pit", "fall: open ground")),
     ("BipedalWalker-v3", ("goal", "time limit", "fall")),  # no obstacle on its course
