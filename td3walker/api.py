@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING
 from td3walker.config import DEFAULT_PRESET, TD3Config
 from td3walker.errors import PolicyFileError, TD3WalkerError
 from td3walker.evaluate import EvalResult, evaluate_policy
-from td3walker.policy import AVERAGE_NAME, BEST_NAME, POLICY_NAME, Policy, average_evaluated_policies, load_policy_file
+from td3walker.policy import (AVERAGE_NAME, BEST_NAME, POLICY_NAME, Ensemble, Policy, average_evaluated_policies,
+                              load_policy_file)
 
 if TYPE_CHECKING:
     from td3walker.loop import RunResult
@@ -97,22 +98,24 @@ def policy_path(path: str | Path) -> Path:
     return path
 
 
-def load_policy(path: str | Path) -> Policy:
+def load_policy(path: str | Path) -> Policy | Ensemble:
     """A policy file, a run directory, or an env id with a shipped policy."""
     return load_policy_file(policy_path(path))
 
 
-def average(run_dir: str | Path, from_step: int = 0, to_step: int | None = None) -> Policy:
+def average(run_dir: str | Path, from_step: int = 0, to_step: int | None = None,
+            windows: int = 1) -> Policy | Ensemble:
     """The weight average of the policies ``run_dir`` evaluated at env steps ``from_step`` to
-    ``to_step`` (both included; default: to the last). See ``policy.average_policies``."""
-    return average_evaluated_policies(run_dir, from_step, to_step)
+    ``to_step`` (both included; default: to the last). See ``policy.average_policies``. With
+    ``windows`` K > 1: the ``Ensemble`` (the mean action) of the averages of K windows of them."""
+    return average_evaluated_policies(run_dir, from_step, to_step, windows)
 
 
 def evaluate(policy: Policy | str | Path, env_id: str | None = None, episodes: int = 10, seed: int = 0,
              video: str | Path | None = None) -> EvalResult:
     """Mean, std, min, max of the true return, fall and goal rate over ``episodes`` deterministic
     episodes; episode i is reset with seed ``seed + i``. ``video`` records the first episode."""
-    if not isinstance(policy, Policy):
+    if not isinstance(policy, (Policy, Ensemble)):
         policy = load_policy(policy)
     return evaluate_policy(policy, env_id, episodes, seed, video)
 
@@ -142,4 +145,4 @@ def export_onnx(policy: Policy | str | Path, path: str | Path) -> Path:
     """Write ``policy`` (or the policy at that path, run directory or env id) as an ONNX model."""
     from td3walker.export import export_onnx as write_onnx
 
-    return write_onnx(policy if isinstance(policy, Policy) else load_policy(policy), path)
+    return write_onnx(policy if isinstance(policy, (Policy, Ensemble)) else load_policy(policy), path)
