@@ -568,7 +568,9 @@ def cmd_presets(args) -> int:
         if c.algorithm.updates_per_step != AlgorithmConfig.updates_per_step:
             tricks.append(f"{c.algorithm.updates_per_step:g} updates per env step")
         if c.training.average_from:
-            tricks.append(f"weight average of the policies from {c.training.average_from:,} steps")
+            windows = f", the mean action of {c.training.average_windows} windows' averages" \
+                if c.training.average_windows > 1 else ""
+            tricks.append(f"weight average of the policies from {c.training.average_from:,} steps{windows}")
         if c.training.policy_ema_steps:
             tricks.append(f"moving average of the actor over {c.training.policy_ema_steps:,} steps")
         shown = f"{name} *" if name == DEFAULT_PRESET else name
