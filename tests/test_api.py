@@ -15,7 +15,7 @@ def test_public_api_names_are_callables_after_training_imports():
     import td3walker.loop  # noqa: F401  (what train() imports lazily)
 
     assert set(td3walker.__all__) == {"TD3Config", "train", "resume", "restart", "branch", "evaluate", "load_policy",
-                                      "average", "compare", "report", "export_onnx", "Policy"}
+                                      "average", "compare", "report", "export_onnx", "Policy", "Ensemble"}
     for name in td3walker.__all__:
         assert callable(getattr(td3walker, name)), name
 
