@@ -98,20 +98,18 @@ def policy_path(path: str | Path) -> Path:
     return path
 
 
-def load_policy(path: str | Path) -> Policy | Ensemble:
+def load_policy(path: str | Path) -> Policy:
     """A policy file, a run directory, or an env id with a shipped policy."""
     return load_policy_file(policy_path(path))
 
 
-def average(run_dir: str | Path, from_step: int = 0, to_step: int | None = None,
-            windows: int = 1) -> Policy | Ensemble:
+def average(run_dir: str | Path, from_step: int = 0, to_step: int | None = None) -> Policy:
     """The weight average of the policies ``run_dir`` evaluated at env steps ``from_step`` to
-    ``to_step`` (both included; default: to the last). See ``policy.average_policies``. With
-    ``windows`` K > 1: the ``Ensemble`` (the mean action) of the averages of K windows of them."""
-    return average_evaluated_policies(run_dir, from_step, to_step, windows)
+    ``to_step`` (both included; default: to the last). See ``policy.average_policies``."""
+    return average_evaluated_policies(run_dir, from_step, to_step)
 
 
-def evaluate(policy: Policy | str | Path, env_id: str | None = None, episodes: int = 10, seed: int = 0,
+def evaluate(policy: Policy | Ensemble | str | Path, env_id: str | None = None, episodes: int = 10, seed: int = 0,
              video: str | Path | None = None) -> EvalResult:
     """Mean, std, min, max of the true return, fall and goal rate over ``episodes`` deterministic
     episodes; episode i is reset with seed ``seed + i``. ``video`` records the first episode."""
@@ -145,4 +143,4 @@ def export_onnx(policy: Policy | str | Path, path: str | Path) -> Path:
     """Write ``policy`` (or the policy at that path, run directory or env id) as an ONNX model."""
     from td3walker.export import export_onnx as write_onnx
 
-    return write_onnx(policy if isinstance(policy, (Policy, Ensemble)) else load_policy(policy), path)
+    return write_onnx(policy if isinstance(policy, Policy) else load_policy(policy), path)

@@ -161,12 +161,8 @@ def _add_average(sub) -> None:
     average.add_argument("--from-step", type=_non_negative_int, default=0, metavar="N",
                          help="first env step to include (default: 0)")
     average.add_argument("--to-step", type=_non_negative_int, metavar="M", help="last env step to include (default: the last)")
-    average.add_argument("--windows", type=_positive_int, default=1, metavar="K",
-                         help="cut those policies in K windows of consecutive ones and write the ensemble of the K "
-                         "averages, which acts with the mean of their actions (default: 1, one average)")
     average.add_argument("--out", metavar="FILE", help="policy file to write (default: "
-                         "RUN_DIR/average-FROM-TO.safetensors, the first and last steps averaged; with --windows K, "
-                         "RUN_DIR/average-FROM-TO-Kwindows.safetensors)")
+                         "RUN_DIR/average-FROM-TO.safetensors, the first and last steps averaged)")
 
 
 def _add_export(sub) -> None:
@@ -449,23 +445,15 @@ def cmd_average(args) -> int:
         raise TD3WalkerError(f"--out must be a .safetensors file, got '{out.name}'")
     if out is not None and not out.parent.is_dir():
         raise TD3WalkerError(f"--out {out}: no folder {out.parent}")
-    policy = average(args.run_dir, args.from_step, args.to_step, args.windows)
-    windows = [m.metadata["averaged_steps"] for m in policy.members] if args.windows > 1 \
-        else [policy.metadata["averaged_steps"]]
-    steps = [step for window in windows for step in window]
+    policy = average(args.run_dir, args.from_step, args.to_step)
+    steps = policy.metadata["averaged_steps"]
     # by default never the run's own average.safetensors, which training keeps up to date
-    name = f"average-{min(steps)}-{max(steps)}" + (f"-{args.windows}windows" if args.windows > 1 else "")
-    out = out or Path(args.run_dir) / f"{name}.safetensors"
+    out = out or Path(args.run_dir) / f"average-{min(steps)}-{max(steps)}.safetensors"
     try:
         policy.save(out)
     except OSError as exc:
         raise TD3WalkerError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
-    if args.windows > 1:
-        spans = ", ".join(f"{w[0]}-{w[-1]} ({len(w)})" for w in windows)
-        print(f"averaged {len(steps)} policies of {args.run_dir} in {args.windows} windows of env steps, {spans}; "
-              f"their mean action: {out}")
-    else:
-        print(f"averaged {len(steps)} policies of {args.run_dir} (env steps {min(steps)} to {max(steps)}): {out}")
+    print(f"averaged {len(steps)} policies of {args.run_dir} (env steps {min(steps)} to {max(steps)}): {out}")
     print(f"evaluate it: td3walker evaluate {out} --episodes 100")
     return 0
 
@@ -568,9 +556,7 @@ def cmd_presets(args) -> int:
         if c.algorithm.updates_per_step != AlgorithmConfig.updates_per_step:
             tricks.append(f"{c.algorithm.updates_per_step:g} updates per env step")
         if c.training.average_from:
-            windows = f", the mean action of {c.training.average_windows} windows' averages" \
-                if c.training.average_windows > 1 else ""
-            tricks.append(f"weight average of the policies from {c.training.average_from:,} steps{windows}")
+            tricks.append(f"weight average of the policies from {c.training.average_from:,} steps")
         if c.training.policy_ema_steps:
             tricks.append(f"moving average of the actor over {c.training.policy_ema_steps:,} steps")
         shown = f"{name} *" if name == DEFAULT_PRESET else name

@@ -105,9 +105,6 @@ class TrainingConfig:
     checkpoint_every: int = 50_000  # env steps; 0 writes checkpoints only at the end
     chunk_size: int = 64  # env steps collected between two dispatches of the learner
     average_from: int = 0  # env steps; > 0: keep average.safetensors, the weight average of the policies evaluated since
-    # with average_from: > 1 makes average.safetensors the ensemble (the mean action) of the averages
-    # of this many windows of those policies, as `td3walker average --windows`; 1: one average
-    average_windows: int = 1
     # env steps; > 0: the policy evaluated and saved is an exponential moving average of the
     # actor's weights over about this many env steps (not in the paper; the exploring actor
     # stays the online one, so training is unchanged). 0: the online actor, as in TD3.
@@ -257,8 +254,6 @@ DESCRIPTIONS = {
     "training.checkpoint_every": "env steps between checkpoints; 0 writes one at the end only",
     "training.chunk_size": "env steps collected between two dispatches of the learner",
     "training.average_from": "env step from which average.safetensors keeps the weight average of the evaluated policies; 0: none",
-    "training.average_windows": "> 1: average.safetensors is the ensemble (the mean action) of the averages of this "
-                                "many windows of the policies evaluated since training.average_from; 1: one average",
     "training.policy_ema_steps": "> 0: the policy evaluated and saved is a moving average of the actor over about "
                                  "this many env steps; 0: the online actor, as in TD3",
     "training.snapshot_every": "> 0: the policy an evaluation would take is also saved, unevaluated, every this many env steps",
@@ -403,9 +398,6 @@ def validate(config: TD3Config, check=_check) -> None:
     check(tr.average_from == 0 or tr.eval_every > 0, "training.average_from",
           "0 when training.eval_every is 0 (it averages the evaluated policies; set "
           "training.average_from = 0 too)", tr.average_from)
-    check(tr.average_windows >= 1, "training.average_windows", ">= 1 (1: one average)", tr.average_windows)
-    check(tr.average_windows == 1 or tr.average_from > 0, "training.average_windows",
-          "1 when training.average_from is 0 (there is no average to cut in windows)", tr.average_windows)
     check(tr.policy_ema_steps >= 0, "training.policy_ema_steps", ">= 0 (0: the online actor)", tr.policy_ema_steps)
     check(tr.snapshot_every >= 0, "training.snapshot_every", ">= 0 (0: no snapshots)", tr.snapshot_every)
     check(tr.learner_threads >= 0, "training.learner_threads", ">= 0 (0: one per core, JAX's choice)", tr.learner_threads)

@@ -87,7 +87,7 @@ class Evaluator:
             policy.save(self.run_dir.best_path, **scored)
         average_from = self.config.training.average_from
         if average_from and env_steps >= average_from:  # stochastic weight averaging, as `td3walker average`
-            self.run_dir.save_average(average_from, self.config.training.average_windows)
+            self.run_dir.save_average(average_from)
 
     def finish_after_error(self, counters: Counters, skip: Callable[[], bool]) -> None:
         """After an error: wait for the evaluation in flight (unless told to skip) and keep it

@@ -4,8 +4,7 @@ The graph is built with onnx's own helpers (``onnx.helper``): the actor is a few
 products, so a converter from a deep-learning framework would add a dependency for nothing.
 One float32 input ``obs`` of shape (n, obs_dim), n dynamic; one output ``action`` of shape
 (n, act_dim): tanh of the MLP, scaled onto the action bounds and clipped to them, as ``Policy``
-computes it (an ``Ensemble``: each member's, then their mean). The policy's metadata rides along
-as the model's metadata properties.
+computes it. The policy's metadata rides along as the model's metadata properties.
 """
 
 from __future__ import annotations
@@ -17,12 +16,12 @@ import numpy as np
 
 from td3walker.errors import ARG, TD3WalkerError, install_extra
 from td3walker.files import write_atomic
-from td3walker.policy import Ensemble, Policy
+from td3walker.policy import Policy
 
 OPSET = 17
 
 
-def onnx_model(policy: Policy | Ensemble):
+def onnx_model(policy: Policy):
     try:
         import onnx
         from onnx import TensorProto, helper, numpy_helper
@@ -31,12 +30,20 @@ def onnx_model(policy: Policy | Ensemble):
     scale = (policy.action_high - policy.action_low) / 2
     offset = (policy.action_high + policy.action_low) / 2
     constants = {"scale": scale, "offset": offset, "low": policy.action_low, "high": policy.action_high}
-    if isinstance(policy, Ensemble):  # each member's action, then their mean
-        nodes = [node for k, member in enumerate(policy.members)
-                 for node in actor_nodes(helper, member, f"m{k}_", constants, f"m{k}_action")]
-        nodes.append(helper.make_node("Mean", [f"m{k}_action" for k in range(len(policy.members))], ["action"]))
-    else:
-        nodes = actor_nodes(helper, policy, "", constants, "action")
+    nodes, x = [], "obs"
+    for i, layer in enumerate(policy.layers):
+        constants[f"w{i}"], constants[f"b{i}"] = layer["w"], layer["b"]
+        nodes += [helper.make_node("MatMul", [x, f"w{i}"], [f"h{i}_matmul"]),
+                  helper.make_node("Add", [f"h{i}_matmul", f"b{i}"], [f"h{i}"])]
+        x = f"h{i}"
+        if i < len(policy.layers) - 1:
+            nodes.append(helper.make_node("Relu", [x], [f"h{i}_relu"]))
+            x = f"h{i}_relu"
+    nodes += [helper.make_node("Tanh", [x], ["squashed"]),
+              helper.make_node("Mul", ["squashed", "scale"], ["scaled"]),
+              helper.make_node("Add", ["scaled", "offset"], ["unclipped"]),
+              helper.make_node("Max", ["unclipped", "low"], ["above_low"]),
+              helper.make_node("Min", ["above_low", "high"], ["action"])]
     graph = helper.make_graph(
         nodes, "td3walker_policy",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["n", policy.obs_dim])],
@@ -50,26 +57,7 @@ def onnx_model(policy: Policy | Ensemble):
     return model
 
 
-def actor_nodes(helper, policy: Policy, prefix: str, constants: dict, output: str) -> list:
-    """The nodes from ``obs`` to ``output``, the actor's clipped action; its weights join ``constants``
-    under names that start with ``prefix``."""
-    nodes, x = [], "obs"
-    for i, layer in enumerate(policy.layers):
-        w, b, h = f"{prefix}w{i}", f"{prefix}b{i}", f"{prefix}h{i}"
-        constants[w], constants[b] = layer["w"], layer["b"]
-        nodes += [helper.make_node("MatMul", [x, w], [f"{h}_matmul"]), helper.make_node("Add", [f"{h}_matmul", b], [h])]
-        x = h
-        if i < len(policy.layers) - 1:
-            nodes.append(helper.make_node("Relu", [x], [f"{h}_relu"]))
-            x = f"{h}_relu"
-    return nodes + [helper.make_node("Tanh", [x], [f"{prefix}squashed"]),
-                    helper.make_node("Mul", [f"{prefix}squashed", "scale"], [f"{prefix}scaled"]),
-                    helper.make_node("Add", [f"{prefix}scaled", "offset"], [f"{prefix}unclipped"]),
-                    helper.make_node("Max", [f"{prefix}unclipped", "low"], [f"{prefix}above_low"]),
-                    helper.make_node("Min", [f"{prefix}above_low", "high"], [output])]
-
-
-def export_onnx(policy: Policy | Ensemble, path: str | Path) -> Path:
+def export_onnx(policy: Policy, path: str | Path) -> Path:
     """Write ``policy`` as an ONNX model to ``path`` (atomically)."""
     path = Path(path)
     if path.suffix != ".onnx":

@@ -1,4 +1,4 @@
-"""Policy: the deterministic actor in numpy, and its file format.
+"""Policy: the deterministic actor in numpy, and its file format; Ensemble: the mean action of several.
 
 A policy file is safetensors: the actor's layers as ``actor.{i}.w`` / ``actor.{i}.b``
 plus one JSON metadata entry (env id, sizes, action bounds, preset, steps trained, eval
@@ -112,8 +112,7 @@ def layers_from_tensors(tensors: dict[str, np.ndarray], n_layers: int, prefix: s
 _DERIVED = ("format", "obs_dim", "act_dim", "hidden_sizes", "action_low", "action_high")
 
 
-def load_policy_file(path: str | Path) -> Policy | Ensemble:
-    """A policy file: a ``Policy``, or an ``Ensemble`` if it holds several members."""
+def load_policy_file(path: str | Path) -> Policy:
     from safetensors import SafetensorError, safe_open
 
     path = Path(path)
@@ -127,29 +126,14 @@ def load_policy_file(path: str | Path) -> Policy | Ensemble:
     except (SafetensorError, OSError, ValueError) as exc:
         raise PolicyFileError(f"{path}: not a readable safetensors policy file ({exc})") from None
     try:
-        if "members" not in meta:
-            return _policy_from(path, meta, tensors, "actor")
-        members = meta["members"]
-        if not isinstance(members, list) or not all(isinstance(m, dict) for m in members):
-            raise ValueError("'members' is not a list of objects")
-        shared = {k: meta[k] for k in ("obs_dim", "act_dim", "action_low", "action_high")}
-        policies = [_policy_from(path, dict(m, **shared, env_id=meta.get("env_id")), tensors, f"member.{k}.actor")
-                    for k, m in enumerate(members)]
-        try:
-            return Ensemble(policies, {k: v for k, v in meta.items() if k not in _DERIVED and k != "members"})
-        except PolicyFileError as exc:
-            raise PolicyFileError(f"{path}: corrupt ensemble ({exc})") from None
+        n_layers = len(meta["hidden_sizes"]) + 1
+        layers = layers_from_tensors(tensors, n_layers)
+        policy = Policy(layers, np.asarray(meta["action_low"]), np.asarray(meta["action_high"]),
+                        {k: v for k, v in meta.items() if k not in _DERIVED})
+        _check_shapes(path, policy, meta)
     except (KeyError, ValueError, TypeError) as exc:
         detail = f"no {exc}" if isinstance(exc, KeyError) else str(exc)
         raise PolicyFileError(f"{path}: corrupt policy metadata or tensors ({detail})") from None
-
-
-def _policy_from(path: Path, meta: dict[str, Any], tensors: dict[str, np.ndarray], prefix: str) -> Policy:
-    """The actor whose layers are ``PREFIX.{i}.w`` / ``.b`` and whose sizes ``meta`` gives, checked."""
-    layers = layers_from_tensors(tensors, len(meta["hidden_sizes"]) + 1, prefix)
-    policy = Policy(layers, np.asarray(meta["action_low"]), np.asarray(meta["action_high"]),
-                    {k: v for k, v in meta.items() if k not in _DERIVED})
-    _check_shapes(path, policy, meta)
     return policy
 
 
@@ -225,10 +209,10 @@ def average_policies(policies: Sequence[Policy]) -> Policy:
 
 class Ensemble:
     """The mean action of several policies of one env: ``Ensemble(members)(obs)`` is the float32
-    mean of the members' float32 actions, summed member by member (the same on every CPU), within
-    the bounds the members share. Its file holds every member: ``member.{k}.actor.{i}.w`` / ``.b``."""
+    mean of the members' float32 actions, summed member by member (the same on every CPU). Within
+    the bounds, since each member's action is."""
 
-    def __init__(self, members: Sequence[Policy], metadata: dict[str, Any] | None = None) -> None:
+    def __init__(self, members: Sequence[Policy]) -> None:
         if len(members) < 2:
             raise PolicyFileError(f"an ensemble needs at least two policies, got {len(members)}")
         first = members[0]
@@ -238,50 +222,14 @@ class Ensemble:
                                       f"actions, policy 0 {first.obs_dim} and {first.act_dim}: cannot ensemble them")
             if other.env_id != first.env_id:
                 raise PolicyFileError(f"policy {i} is for {other.env_id!r}, policy 0 for {first.env_id!r}")
-            if not (np.array_equal(other.action_low, first.action_low)
-                    and np.array_equal(other.action_high, first.action_high)):
-                raise PolicyFileError(f"policy {i} has other action bounds than policy 0")
         self.members = list(members)
-        if metadata is None:  # as an average's: the latest member's, without its own evaluation
-            latest = max(members, key=lambda p: p.metadata.get("steps_trained") or 0)
-            metadata = {k: v for k, v in latest.metadata.items() if k not in _MEMBER_ONLY}
-        self.metadata = dict(metadata)
 
     obs_dim = property(lambda self: self.members[0].obs_dim)
     act_dim = property(lambda self: self.members[0].act_dim)
     env_id = property(lambda self: self.members[0].env_id)
-    action_low = property(lambda self: self.members[0].action_low)
-    action_high = property(lambda self: self.members[0].action_high)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return np.mean([member(obs) for member in self.members], axis=0)
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """SB3-style alias; the ensemble is deterministic."""
-        return self(obs)
-
-    def save(self, path: str | Path, **metadata: Any) -> Path:
-        """Write every member in one file, durably and atomically, as ``Policy.save``."""
-        from td3walker.files import write_safetensors
-
-        path = Path(path)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise StorageError(f"cannot write {path}: {exc.strerror or exc}") from None
-        members = [dict({k: v for k, v in m.metadata.items() if k not in _DERIVED and k != "env_id"},
-                        hidden_sizes=[l["w"].shape[1] for l in m.layers[:-1]]) for m in self.members]
-        meta = dict(self.metadata, **metadata, format=FORMAT, obs_dim=self.obs_dim, act_dim=self.act_dim,
-                    action_low=self.action_low.tolist(), action_high=self.action_high.tolist(), members=members)
-        tensors = {}
-        for k, member in enumerate(self.members):
-            tensors.update(layer_tensors(member.layers, f"member.{k}.actor"))
-        write_safetensors(path, tensors, {METADATA_KEY: json.dumps(meta)})
-        self.metadata = {k: v for k, v in meta.items() if k not in _DERIVED and k != "members"}
-        return path
-
-
-_MEMBER_ONLY = ("eval_score", "eval_episodes", "averaged_policies", "averaged_steps")
 
 
 def eval_policy_path(run_dir: str | Path, step: int) -> Path:
@@ -318,21 +266,13 @@ def step_files(folder: Path) -> dict[int, Path]:
     return dict(sorted(files.items()))
 
 
-def average_evaluated_policies(run_dir: str | Path, from_step: int = 0, to_step: int | None = None,
-                               windows: int = 1) -> Policy | Ensemble:
+def average_evaluated_policies(run_dir: str | Path, from_step: int = 0, to_step: int | None = None) -> Policy:
     """``average_policies`` of the policies ``run_dir`` evaluated at env steps ``from_step`` to
-    ``to_step`` (both included; None: to the last). With ``windows`` K > 1, those policies are cut
-    in K runs of consecutive ones, as equal in number as can be (the first ones longer), and the
-    result is the ``Ensemble`` of the K averages."""
+    ``to_step`` (both included; None: to the last)."""
     files = evaluated_policy_files(run_dir)
     chosen = [path for step, path in files.items() if step >= from_step and (to_step is None or step <= to_step)]
     if not chosen:
         have = f"steps {min(files)} to {max(files)}" if files else "none"
         upto = "the last" if to_step is None else str(to_step)
         raise PolicyFileError(f"{run_dir}: no evaluated policy from step {from_step} to {upto} (it has {have})")
-    if windows == 1:
-        return average_policies([load_policy_file(path) for path in chosen])
-    if not 1 <= windows <= len(chosen):
-        raise PolicyFileError(f"{run_dir}: cannot cut {len(chosen)} evaluated policies in {windows} windows")
-    cuts = np.array_split(np.arange(len(chosen)), windows)
-    return Ensemble([average_policies([load_policy_file(chosen[i]) for i in cut]) for cut in cuts])
+    return average_policies([load_policy_file(path) for path in chosen])

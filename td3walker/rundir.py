@@ -111,10 +111,9 @@ class RunDir:
     def snapshot_path(self, env_steps: int) -> Path:
         return snapshot_path(self.path, env_steps)
 
-    def save_average(self, from_step: int, windows: int = 1) -> None:
-        """average.safetensors: the weight average of the policies evaluated from ``from_step`` on
-        (with ``windows`` > 1, the ensemble of that many windows' averages)."""
-        save_average(self.path, from_step, windows)
+    def save_average(self, from_step: int) -> None:
+        """average.safetensors: the weight average of the policies evaluated from ``from_step`` on."""
+        average_evaluated_policies(self.path, from_step).save(self.path / AVERAGE_NAME)
 
     def resumable_checkpoint(self) -> Path:
         """The checkpoint a resume starts from (the one before the newest if that is unreadable)."""
@@ -140,8 +139,7 @@ class RunDir:
         for orphan in files.remove_orphans(self.path):  # what a killed write left behind
             print(f"td3walker: removed {orphan}, left by a write that was cut short", flush=True)
         truncate_logs(self.path, env_steps)
-        training = self.config.training
-        roll_back_policies(self.path, env_steps, training.average_from, training.average_windows)
+        roll_back_policies(self.path, env_steps, self.config.training.average_from)
         self.logger = RunLogger(self.path, tensorboard)
 
 
@@ -195,14 +193,7 @@ def truncate_logs(run_dir: Path, env_steps: int) -> None:
         files.write_text(path, "".join(kept))
 
 
-def save_average(run_dir: Path, from_step: int, windows: int) -> None:
-    """RUN_DIR/average.safetensors from the policies evaluated since ``from_step``: their average, or the
-    ensemble of ``windows`` windows' averages once there are that many policies (one window per policy before)."""
-    evaluated = sum(step >= from_step for step in evaluated_policy_files(run_dir))
-    average_evaluated_policies(run_dir, from_step, windows=min(windows, evaluated)).save(run_dir / AVERAGE_NAME)
-
-
-def roll_back_policies(run_dir: Path, env_steps: int, average_from: int, average_windows: int = 1) -> None:
+def roll_back_policies(run_dir: Path, env_steps: int, average_from: int) -> None:
     """Drop the evaluated policies (and snapshots) written after the checkpoint, as
     ``truncate_logs`` drops the log rows, and put back the best and average policies the
     checkpoint knew."""
@@ -231,7 +222,7 @@ def roll_back_policies(run_dir: Path, env_steps: int, average_from: int, average
             best.unlink()
     if written_after(average):
         if average_from and any(step >= average_from for step in kept):
-            save_average(run_dir, average_from, average_windows)
+            average_evaluated_policies(run_dir, average_from).save(average)
         else:
             average.unlink()
 

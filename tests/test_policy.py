@@ -229,55 +229,6 @@ def test_an_ensemble_refuses_one_policy_and_policies_that_do_not_match():
     Ensemble([base, random_policy(rng, hidden=(16,))])  # members may differ in width and depth
 
 
-def test_an_ensemble_file_round_trips_bit_exact_and_a_corrupt_one_is_refused(tmp_path):
-    import safetensors
-    import safetensors.numpy
-
-    from td3walker.policy import Ensemble
-
-    rng = np.random.default_rng(11)
-    members = [random_policy(rng), random_policy(rng, hidden=(16,))]
-    members[0].metadata.update(steps_trained=1000, averaged_steps=[500, 1000], eval_score=3.0)
-    members[1].metadata.update(steps_trained=2000, averaged_steps=[1500, 2000])
-    path = Ensemble(members).save(tmp_path / "e.safetensors", preset="x")
-    loaded = load_policy(path)
-    assert isinstance(loaded, Ensemble) and len(loaded.members) == 2
-    assert loaded.metadata == {"env_id": "BipedalWalker-v3", "steps_trained": 2000, "preset": "x"}
-    assert loaded.members[0].metadata["averaged_steps"] == [500, 1000]
-    obs = rng.standard_normal((20, 24))
-    np.testing.assert_array_equal(loaded(obs), Ensemble(members)(obs))
-    for k, member in enumerate(members):
-        for got, want in zip(loaded.members[k].layers, member.layers):
-            np.testing.assert_array_equal(got["w"], want["w"])
-    tensors = safetensors.numpy.load_file(str(path))
-    with safetensors.safe_open(str(path), framework="numpy") as f:  # the metadata as written
-        meta = json.loads(f.metadata()["td3walker"])
-    for broken, message in (({**meta, "members": meta["members"][:1]}, "at least two policies, got 1"),
-                            ({**meta, "members": "two"}, "'members' is not a list"),
-                            ({**meta, "members": [*meta["members"], meta["members"][0]]}, "no 'member.2.actor.0.w'")):
-        bad = tmp_path / "bad.safetensors"
-        safetensors.numpy.save_file(tensors, str(bad), metadata={"td3walker": json.dumps(broken)})
-        with pytest.raises(PolicyFileError, match=message):
-            load_policy(bad)
-
-
-def test_the_average_of_k_windows_is_the_ensemble_of_each_windows_average(tmp_path):
-    from td3walker import average
-    from td3walker.policy import Ensemble, average_policies
-
-    members = write_run_policies(tmp_path, np.random.default_rng(12), range(1000, 8000, 1000))
-    ensemble = average(tmp_path, from_step=2000, windows=2)  # 6 policies: 2000-4000 and 5000-7000
-    assert isinstance(ensemble, Ensemble)
-    assert [m.metadata["averaged_steps"] for m in ensemble.members] == [[2000, 3000, 4000], [5000, 6000, 7000]]
-    assert [m.metadata["averaged_steps"] for m in average(tmp_path, windows=3).members] == \
-        [[1000, 2000, 3000], [4000, 5000], [6000, 7000]]  # 7 in 3: the first ones longer
-    obs = np.random.default_rng(13).standard_normal((10, 24))
-    halves = [average_policies([members[s] for s in (2000, 3000, 4000)]), average_policies([members[s] for s in (5000, 6000, 7000)])]
-    np.testing.assert_array_equal(ensemble(obs), np.mean([halves[0](obs), halves[1](obs)], axis=0))
-    with pytest.raises(PolicyFileError, match="cannot cut 2 evaluated policies in 3 windows"):
-        average(tmp_path, from_step=6000, windows=3)
-
-
 def test_average_of_a_window_of_a_runs_evaluated_policies(tmp_path):
     from td3walker import average
 
@@ -313,26 +264,6 @@ def test_average_command_writes_a_policy_that_loads(tmp_path, capsys):
         assert main(["average", str(tmp_path), *argv]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
-
-
-def test_average_command_with_windows_writes_an_ensemble_that_evaluates(tmp_path, capsys):
-    from td3walker.cli import main
-    from td3walker.policy import Ensemble
-
-    write_run_policies(tmp_path, np.random.default_rng(14), (1000, 2000, 3000, 4000, 5000))
-    assert main(["average", str(tmp_path), "--from-step", "2000", "--windows", "2"]) == 0
-    out = capsys.readouterr().out
-    assert "in 2 windows of env steps, 2000-3000 (2), 4000-5000 (2)" in out
-    path = tmp_path / "average-2000-5000-2windows.safetensors"
-    assert isinstance(load_policy(path), Ensemble) and str(path) in out
-    assert main(["evaluate", str(path), "--episodes", "1", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["episodes"] == 1
-    with pytest.raises(SystemExit) as exited:  # argparse's own exit
-        main(["average", str(tmp_path), "--windows", "0"])
-    assert exited.value.code == 2 and "argument --windows: expected a positive integer" in capsys.readouterr().err
-    assert main(["average", str(tmp_path), "--windows", "9"]) == 2
-    err = capsys.readouterr().err
-    assert "cannot cut 5 evaluated policies in 9 windows" in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_a_policy_of_the_removed_observation_history_is_refused_and_one_of_the_default_loads(tmp_path):

@@ -208,24 +208,6 @@ def test_a_shipped_policy_exported_to_onnx_acts_as_the_numpy_policy_in_onnxrunti
     assert props["env_id"] == f'"{env_id}"'
 
 
-def test_an_ensemble_exported_to_onnx_acts_with_its_mean_action_in_onnxruntime(tmp_path, capsys):
-    import onnxruntime
-
-    from td3walker.policy import Ensemble
-
-    members = [td3walker.load_policy(env_id) for env_id in ("BipedalWalker-v3", "BipedalWalkerHardcore-v3")]
-    members[1].metadata["env_id"] = "BipedalWalker-v3"  # two walkers of other widths, as one ensemble
-    path = Ensemble(members).save(tmp_path / "ensemble.safetensors")
-    out = tmp_path / "ensemble.onnx"
-    assert main(["export", str(path), "--onnx", str(out)]) == 0
-    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
-    obs = np.random.default_rng(5).standard_normal((64, 24)).astype(np.float32)
-    (action,) = session.run(["action"], {"obs": obs})
-    expected = (members[0](obs).astype(np.float64) + members[1](obs)) / 2
-    np.testing.assert_allclose(action, expected, atol=1e-4)  # float32 sums, as above
-    assert np.abs(action - members[0](obs)).max() > 0.1  # not one member's
-
-
 def test_export_bad_input_is_one_line(tmp_path, capsys):
     corrupt = tmp_path / "corrupt.safetensors"
     corrupt.write_bytes(b"garbage")

@@ -50,6 +50,7 @@ def test_compare_takes_a_window_of_a_runs_evaluated_policies_averaged(tmp_path, 
 
 
 def test_compare_plays_the_mean_action_of_policies_joined_by_a_plus(tmp_path, capsys):
+    from td3walker import Ensemble
     from td3walker.evaluate import run_episodes
 
     rng = np.random.default_rng(14)  # members whose episodes end in ~100 steps, not 1600
@@ -67,6 +68,8 @@ def test_compare_plays_the_mean_action_of_policies_joined_by_a_plus(tmp_path, ca
         played = run_episodes(mean_action, "BipedalWalker-v3", 2, 60)
         np.testing.assert_allclose(row.result.returns, played.returns, rtol=1e-4)
     assert compared[1].result.returns != compared[0].result.returns
+    ensemble = Ensemble([window, td3walker.load_policy(single)])  # the same from Python
+    assert td3walker.evaluate(ensemble, episodes=2, seed=60).returns == compared[1].result.returns
     assert main(["compare", str(single), f"{single}+BipedalWalker-v3", "--episodes", "1"]) == 0
     assert "(mean action of 2)" in capsys.readouterr().out
     for bad, message in ((f"{single}+", "two or more policies joined by '+'"),

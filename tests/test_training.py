@@ -7,7 +7,6 @@ import pytest
 
 import td3walker
 from td3walker import TD3Config, checkpoint
-from td3walker.errors import ConfigError
 from td3walker.logs import read_csv
 from td3walker.learner import updates_due
 
@@ -81,21 +80,6 @@ def test_average_from_keeps_the_weight_average_of_the_later_evaluated_policies(t
         expected = np.mean([m.layers[i]["w"].astype(np.float64) for m in members], axis=0)
         np.testing.assert_allclose(layer["w"], expected, rtol=1e-6, atol=1e-7)
     assert not np.allclose(members[0].layers[0]["w"], members[2].layers[0]["w"])  # the members did differ
-
-
-def test_average_windows_makes_the_runs_average_the_ensemble_of_its_windows_averages(tmp_path):
-    from td3walker.policy import Ensemble
-
-    config = pendulum_config(total_steps=2500, eval_every=500, eval_episodes=1, average_from=500, average_windows=2)
-    td3walker.train(config.override("algorithm.learning_starts", 200), tmp_path / "run", tensorboard=False)
-    output = td3walker.load_policy(tmp_path / "run")  # what the run directory stands for
-    assert isinstance(output, Ensemble)
-    assert [m.metadata["averaged_steps"] for m in output.members] == [[500, 1000, 1500], [2000, 2500]]
-    expected = td3walker.average(tmp_path / "run", 500, windows=2)
-    obs = np.random.default_rng(0).standard_normal((16, 3))
-    np.testing.assert_array_equal(output(obs), expected(obs))
-    with pytest.raises(ConfigError, match="'training.average_windows' must be 1 when training.average_from is 0"):
-        pendulum_config(average_windows=2)
 
 
 def test_policy_ema_steps_evaluates_and_saves_the_moving_average_of_the_exploring_actors(tmp_path, monkeypatch):
