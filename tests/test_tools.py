@@ -74,7 +74,8 @@ def test_compare_plays_the_mean_action_of_policies_joined_by_a_plus(tmp_path, ca
     assert "(mean action of 2)" in capsys.readouterr().out
     for bad, message in ((f"{single}+", "two or more policies joined by '+'"),
                          (f"{single}+{tmp_path}/none.safetensors", "policy not found"),
-                         (f"{single}+LunarLanderContinuous-v3", "policy 1 takes 8 observations and gives 2 actions, policy 0 24 and 4")):
+                         (f"{single}+LunarLanderContinuous-v3",
+                          "policy 1 takes 8 observations and gives 2 actions, policy 0 24 and 4")):
         assert main(["compare", bad]) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1, err
