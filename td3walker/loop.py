@@ -388,6 +388,11 @@ def resume(run_dir: str | Path, total_steps: int | None = None, progress: bool =
 def restart(run_dir: str | Path, progress: bool = False, tensorboard: bool = True) -> RunResult:
     """Start again, from its config, a run that stopped before its first checkpoint (its logs go)."""
     path = Path(run_dir)
+    return train(clear_unchecked(path), path, progress, tensorboard)
+
+
+def clear_unchecked(path: Path) -> TD3Config:
+    """Empty the directory of a run that stopped before its first checkpoint; its config, to train again."""
     directory = RunDir.open(path)  # not while another process trains in it
     try:
         if directory.checkpoint_path.exists() or (path / checkpoint.PREVIOUS_NAME).exists():
@@ -399,7 +404,7 @@ def restart(run_dir: str | Path, progress: bool = False, tensorboard: bool = Tru
     finally:
         directory.close()
     (path / ".lock").unlink(missing_ok=True)
-    return train(config, path, progress, tensorboard)
+    return config
 
 
 def branch(source: str | Path, run_dir: str | Path, changes: list[tuple[str, object]] | None = None,

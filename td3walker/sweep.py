@@ -102,18 +102,30 @@ def _watch_for_stop(stop_file: Path, finished: threading.Event) -> None:
             return
 
 
-def train_or_continue(config: TD3Config, path: Path):
-    """Train ``config`` in ``path``, or go on with the run there (resume, or restart one never
-    checkpointed): (its state as check_kept says, the RunResult, None when it was trained already)."""
-    from td3walker import api
+def settle(config: TD3Config, path: Path) -> str:
+    """check_kept's state of ``path``, a run never checkpointed or created and killed before its config
+    cleared away first (then 'new'): what it holds from here on is what the run to come logs."""
+    from td3walker.loop import clear_unchecked
 
     state = check_kept(SweepRun("", 0, config), path)
+    if state == "restart":
+        clear_unchecked(path)
+        state = "new"
     if state == "new" and path.exists():  # created and killed before its config: only its lock
         (path / LOCK_NAME).unlink(missing_ok=True)
         path.rmdir()
+    return state
+
+
+def train_or_continue(config: TD3Config, path: Path):
+    """Train ``config`` in ``path``, or go on with the run there (resume, or start again one never
+    checkpointed): (its state as settle says, the RunResult, None when it was trained already)."""
+    from td3walker import api
+
+    state = settle(config, path)
     if state == "done":
         return state, None
-    return state, (api.train(config, path) if state == "new" else api.restart(path) if state == "restart"
+    return state, (api.train(config, path) if state == "new"
                    else api.resume(path, config.training.total_steps))  # check_kept: the kept budget is not above it
 
 

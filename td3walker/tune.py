@@ -25,7 +25,7 @@ from ray.tune.search.optuna import OptunaSearch
 
 from td3walker.errors import ARG, TD3WalkerError
 from td3walker.logs import read_csv
-from td3walker.sweep import start_ray, train_or_continue
+from td3walker.sweep import settle, start_ray, train_or_continue
 from td3walker.tune_file import SearchRange, TuneFile, parse_tune
 
 METRIC = "score"  # the mean of a trial's evaluations so far
@@ -60,10 +60,12 @@ class TuneOutcome:
 
 def run_trial(params: dict[str, Any], *, tune_text: str, name: str, source: str, out: str) -> None:
     """Train the trial's settings in OUT/trials/TRIAL, reporting each evaluation to Tune as it is logged.
-    A trial started again (a restored tune) resumes its run from the last checkpoint and reports again
-    from its first evaluation: ASHA has its earlier reports already, and they come out the same."""
+    A trial started again (a restored tune) resumes its run from the last checkpoint, or trains it again when
+    it has none, and reports again from its first evaluation: ASHA has its earlier reports already, and they
+    come out the same."""
     config = parse_tune(tune_text, name, source).trial_config(params)
     run_dir = Path(out) / TRIALS_DIR / tune.get_context().get_trial_id()
+    settle(config, run_dir)  # before the first look: a trial started again reports none of the logs it drops
     failed: list[BaseException] = []
 
     def train() -> None:

@@ -161,6 +161,28 @@ def test_an_out_folder_holding_another_files_tune_is_refused_in_one_line(tmp_pat
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["tune.toml"]  # nothing else written
 
 
+def test_a_trial_started_again_on_a_run_never_checkpointed_reports_only_what_it_trains(tmp_path, monkeypatch):
+    pytest.importorskip("ray.tune")
+    from td3walker import tune as td3tune
+
+    params = {"algorithm.actor_lr": 1e-3, "algorithm.batch_size": 32}
+    spec = tune_of(TINY.replace("steps = 3000", "steps = 1000"))
+    run_dir = tmp_path / "trials" / "t0"  # a trial stopped at 1,500 env steps, before its first checkpoint
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.toml").write_text(spec.trial_config(params).to_toml())
+    (run_dir / "evaluations.csv").write_text("env_steps,episodes,mean,std,min,max,fall_rate,goal_rate,mean_length,"
+                                             "wall_seconds\n" + "".join(f"{s},2,12345,0,0,0,0,0,200,1\n"
+                                                                          for s in (500, 1000, 1500)))
+    reports = []
+    monkeypatch.setattr(td3tune.tune, "get_context", lambda: type("Context", (), {"get_trial_id": lambda self: "t0"})())
+    monkeypatch.setattr(td3tune.tune, "report", reports.append)
+    td3tune.run_trial(params, tune_text=spec.text, name=spec.name, source=spec.source, out=str(tmp_path))
+    with (run_dir / "evaluations.csv").open() as f:
+        logged = [(int(row["env_steps"]), float(row["mean"])) for row in csv.DictReader(f)]
+    assert [steps for steps, _ in logged] == [500, 1000]  # trained again from its config
+    assert [(r["env_steps"], r["eval"]) for r in reports] == logged  # none of the dropped rows (12345)
+
+
 def tune_command(path: Path, out: Path) -> list[str]:
     return [sys.executable, "-m", "td3walker.cli", "tune", str(path), "--out", str(out), "--jobs", "2", "--quiet"]
 
