@@ -103,8 +103,8 @@ def _watch_for_stop(stop_file: Path, finished: threading.Event) -> None:
 
 
 def settle(config: TD3Config, path: Path) -> str:
-    """check_kept's state of ``path``, a run never checkpointed or created and killed before its config
-    cleared away first (then 'new'): what it holds from here on is what the run to come logs."""
+    """check_kept's state of ``path`` for ``config``, a run stopped before its first checkpoint (or before
+    its config) cleared away first and then 'new': from here on the directory holds what the run to come logs."""
     from td3walker.loop import clear_unchecked
 
     state = check_kept(SweepRun("", 0, config), path)
