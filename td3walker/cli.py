@@ -551,6 +551,8 @@ def cmd_presets(args) -> int:
             tricks.append(f"{c.noise.schedule} noise {c.noise.sigma:g}->{c.noise.sigma_final:g}{over}")
         if c.algorithm.critic_layer_norm:
             tricks.append("layer-normed critics")
+        if c.algorithm.actor_layer_norm:
+            tricks.append("layer-normed actor")
         if c.algorithm.batch_size != AlgorithmConfig.batch_size:
             tricks.append(f"batches of {c.algorithm.batch_size}")
         if c.algorithm.updates_per_step != AlgorithmConfig.updates_per_step:

@@ -75,6 +75,8 @@ class AlgorithmConfig:
     # Not in the paper: a layer norm (no learned scale or shift) before each ReLU of the two
     # critics, as in RLPD and CrossQ-style critics, to keep Q's features on one scale.
     critic_layer_norm: bool = False
+    # Not in the paper: the same norm before each ReLU of the actor (and of its target).
+    actor_layer_norm: bool = False
     # Not in the paper: > 0: from this env step on, both learning rates fall linearly over
     # lr_decay_steps env steps to lr_final_fraction of themselves, then stay there. 0: constant.
     lr_decay_from: int = 0
@@ -237,6 +239,7 @@ DESCRIPTIONS = {
     "algorithm.learning_starts": "env steps of uniformly random actions before the first update",
     "algorithm.updates_per_step": "critic updates per env step once learning starts (may be fractional)",
     "algorithm.critic_layer_norm": "a layer norm (no learned scale or shift) before each ReLU of the critics; not in the paper",
+    "algorithm.actor_layer_norm": "the same layer norm before each ReLU of the actor; its policy files say so; not in the paper",
     "algorithm.lr_decay_from": "env step from which both learning rates fall linearly; 0: constant; not in the paper",
     "algorithm.lr_decay_steps": "env steps over which the learning rates fall from their values to lr_final_fraction of them",
     "algorithm.lr_final_fraction": "the fraction of each learning rate that the fall ends at, and keeps",

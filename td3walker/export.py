@@ -3,7 +3,8 @@
 The graph is built with onnx's own helpers (``onnx.helper``): the actor is a few matrix
 products, so a converter from a deep-learning framework would add a dependency for nothing.
 One float32 input ``obs`` of shape (n, obs_dim), n dynamic; one output ``action`` of shape
-(n, act_dim): tanh of the MLP, scaled onto the action bounds and clipped to them, as ``Policy``
+(n, act_dim): tanh of the MLP (with a LayerNormalization node before each Relu if the actor
+has the norm), scaled onto the action bounds and clipped to them, as ``Policy``
 computes it. The policy's metadata rides along as the model's metadata properties.
 """
 
@@ -37,6 +38,12 @@ def onnx_model(policy: Policy):
                   helper.make_node("Add", [f"h{i}_matmul", f"b{i}"], [f"h{i}"])]
         x = f"h{i}"
         if i < len(policy.layers) - 1:
+            if policy.layer_norm:  # no learned scale or shift: a scale of ones and a bias of zeros
+                width = layer["b"].shape[0]
+                constants[f"ones{i}"], constants[f"zeros{i}"] = np.ones(width), np.zeros(width)
+                nodes.append(helper.make_node("LayerNormalization", [x, f"ones{i}", f"zeros{i}"], [f"h{i}_norm"],
+                                              axis=-1, epsilon=1e-5))
+                x = f"h{i}_norm"
             nodes.append(helper.make_node("Relu", [x], [f"h{i}_relu"]))
             x = f"h{i}_relu"
     nodes += [helper.make_node("Tanh", [x], ["squashed"]),

@@ -43,6 +43,7 @@ BRANCH_FIXED = {  # settings a branch cannot change, and why
     "algorithm.hidden_width": "the checkpoint's array shapes",
     "algorithm.hidden_depth": "the checkpoint's array shapes",
     "algorithm.critic_layer_norm": "what the checkpoint's critics compute",
+    "algorithm.actor_layer_norm": "what the checkpoint's actor computes",
     "algorithm.learning_starts": "the update count, counted from it",
     "algorithm.updates_per_step": "the update count, counted with it",
     "training.seed": "the evaluation episodes",
@@ -104,8 +105,12 @@ class Training:
         episode, actions = self.collector.state()
         self.chunk_start = ChunkStart(counters, episode, actions, self.learner.actors())
 
+    def actor_metadata(self) -> dict:
+        """What a Policy must know of the actor to compute it (nothing, without the norm: files stay as they were)."""
+        return {"actor_layer_norm": True} if self.config.algorithm.actor_layer_norm else {}
+
     def exploring_policy(self) -> Policy:
-        return Policy(self.learner.exploring, self.collector.low, self.collector.high)
+        return Policy(self.learner.exploring, self.collector.low, self.collector.high, self.actor_metadata())
 
     def output_policy(self) -> Policy:
         """The policy evaluated and saved, with what it is in its metadata."""
@@ -114,7 +119,7 @@ class Training:
         return Policy(self.learner.output_layers(), self.collector.low, self.collector.high, {
             "env_id": self.config.env.id, "preset": self.config.training.preset,
             "steps_trained": counted.env_steps, "episodes_trained": counted.episodes,
-            "seed": self.config.training.seed, "eval_score": last.mean if last else None})
+            "seed": self.config.training.seed, "eval_score": last.mean if last else None, **self.actor_metadata()})
 
     def log_episode(self, row: dict) -> None:
         self.run_dir.logger.episode(dict(row, wall_seconds=self.clock()))

@@ -85,9 +85,10 @@ def init_twin_critic(key, obs_dim, act_dim, width, depth) -> Params:
     return jax.vmap(lambda k: init_mlp(k, sizes))(keys)
 
 
-def actor_apply(params: Params, obs: jax.Array, scale: jax.Array, offset: jax.Array) -> jax.Array:
-    """mu(s): tanh output mapped onto [a_low, a_high]."""
-    return jnp.tanh(mlp(params, obs)) * scale + offset
+def actor_apply(params: Params, obs: jax.Array, scale: jax.Array, offset: jax.Array,
+                normalise: bool = False) -> jax.Array:
+    """mu(s): tanh output mapped onto [a_low, a_high]; ``normalise``: a layer norm before each ReLU."""
+    return jnp.tanh(mlp(params, obs, normalise)) * scale + offset
 
 
 def twin_critic_apply(params: Params, obs: jax.Array, action: jax.Array, normalise: bool = False) -> jax.Array:

@@ -28,7 +28,8 @@ METADATA_KEY = "td3walker"
 @dataclass
 class Policy:
     """``Policy(obs)`` maps one observation (obs_dim,) or a batch (n, obs_dim) to float32
-    actions within the bounds: tanh(MLP(obs)) scaled onto [action_low, action_high]."""
+    actions within the bounds: tanh(MLP(obs)) scaled onto [action_low, action_high]. With
+    ``metadata["actor_layer_norm"]`` true, the MLP has a layer norm before each ReLU."""
 
     layers: list[dict[str, np.ndarray]]
     action_low: np.ndarray
@@ -41,6 +42,10 @@ class Policy:
         self.action_high = np.asarray(self.action_high, np.float32)
         self._scale = (self.action_high - self.action_low) / 2
         self._offset = (self.action_high + self.action_low) / 2
+
+    @property
+    def layer_norm(self) -> bool:
+        return bool(self.metadata.get("actor_layer_norm", False))
 
     @property
     def obs_dim(self) -> int:
@@ -70,8 +75,10 @@ class Policy:
         if x.shape[-1:] != (self.obs_dim,) or x.ndim not in (1, 2):
             raise ValueError(f"expected an observation of shape ({self.obs_dim},) or (n, {self.obs_dim}), got {x.shape}")
         x = x.astype(dtype, copy=False)
+        normalise = self.layer_norm
         for layer in self.layers[:-1]:
-            x = np.maximum(x @ layer["w"].astype(dtype, copy=False) + layer["b"], 0.0)
+            x = x @ layer["w"].astype(dtype, copy=False) + layer["b"]
+            x = np.maximum(layer_norm(x) if normalise else x, 0.0)
         last = self.layers[-1]
         action = np.tanh(x @ last["w"].astype(dtype, copy=False) + last["b"]) * self._scale + self._offset
         return np.clip(action.astype(np.float32, copy=False), self.action_low, self.action_high)
@@ -96,6 +103,12 @@ class Policy:
         write_safetensors(path, layer_tensors(self.layers), {METADATA_KEY: json.dumps(meta)})
         self.metadata = {k: v for k, v in meta.items() if k not in _DERIVED}
         return path
+
+
+def layer_norm(x: np.ndarray, eps: float = 1e-5) -> np.ndarray:
+    """``networks.layer_norm`` in numpy: each row to zero mean and unit variance, in x's dtype."""
+    centred = x - x.mean(axis=-1, keepdims=True)
+    return centred / np.sqrt((centred * centred).mean(axis=-1, keepdims=True) + x.dtype.type(eps))
 
 
 def layer_tensors(layers: list[dict[str, np.ndarray]], prefix: str = "actor") -> dict[str, np.ndarray]:
@@ -166,6 +179,9 @@ def _check_shapes(path: Path, policy: Policy, meta: dict[str, Any]) -> None:
     if meta.get("obs_history", 1) != 1:  # a removed switch; files written before carry 1
         raise PolicyFileError(f"{path}: trained with env.obs_history = {meta['obs_history']!r}, which td3walker "
                               f"no longer has (policies of the observation alone, 1, still load)")
+    if not isinstance(meta.get("actor_layer_norm", False), bool):
+        raise PolicyFileError(f"{path}: corrupt policy metadata (actor_layer_norm is {meta['actor_layer_norm']!r}, "
+                              f"expected true or false)")
     if policy.action_low.shape != (policy.act_dim,) or policy.action_high.shape != (policy.act_dim,):
         raise PolicyFileError(f"{path}: action bounds do not match the action size {policy.act_dim}")
     for i, layer in enumerate(policy.layers):
@@ -197,6 +213,9 @@ def average_policies(policies: Sequence[Policy]) -> Policy:
             raise PolicyFileError(f"policy {i} is for {other.env_id!r}, policy 0 for {first.env_id!r}")
         if not (np.array_equal(other.action_low, first.action_low) and np.array_equal(other.action_high, first.action_high)):
             raise PolicyFileError(f"policy {i} has other action bounds than policy 0")
+        if other.layer_norm != first.layer_norm:
+            raise PolicyFileError(f"policy {i} {'has' if other.layer_norm else 'lacks'} the actor's layer norm and "
+                                  f"policy 0 {'has' if first.layer_norm else 'lacks'} it: cannot average them")
     layers = [{name: np.mean([p.layers[i][name] for p in policies], axis=0, dtype=np.float64)
                for name in ("w", "b")} for i in range(len(shapes))]
     # the average has trained as long as its latest member: keep that one's metadata

@@ -43,6 +43,7 @@ class TD3Spec:
     target_noise_clip: float
     policy_delay: int
     critic_layer_norm: bool
+    actor_layer_norm: bool
     learning_starts: int
     updates_per_step: float
     lr_decay_from: int
@@ -127,7 +128,7 @@ def target_actions(spec: TD3Spec, actor_target: Params, next_obs: jax.Array, eps
     """Eq. (1): a' = clip(mu_targ(s') + clip(eps, -c, c), a_low, a_high), eps already drawn
     (in units of the action half-range, one draw per action dimension)."""
     scale, offset = jnp.asarray(spec.scale), jnp.asarray(spec.offset)
-    mu = networks.actor_apply(actor_target, next_obs, scale, offset)
+    mu = networks.actor_apply(actor_target, next_obs, scale, offset, spec.actor_layer_norm)
     noise = jnp.clip(eps, -spec.target_noise_clip, spec.target_noise_clip) * scale
     return jnp.clip(mu + noise, jnp.asarray(spec.action_low), jnp.asarray(spec.action_high))
 
@@ -147,7 +148,7 @@ def critic_loss(critic: Params, obs, action, y, normalise: bool = False) -> tupl
 
 def actor_loss(spec: TD3Spec, actor: Params, critic: Params, obs) -> jax.Array:
     """Eq. (4): the actor ascends Q1(s, mu(s)); we descend its negative mean."""
-    action = networks.actor_apply(actor, obs, jnp.asarray(spec.scale), jnp.asarray(spec.offset))
+    action = networks.actor_apply(actor, obs, jnp.asarray(spec.scale), jnp.asarray(spec.offset), spec.actor_layer_norm)
     return -networks.single_critic_apply(critic, 0, obs, action, spec.critic_layer_norm).mean()
 
 

@@ -24,7 +24,7 @@ def make_spec(**kw):
 def test_spec_takes_every_hyperparameter_from_the_config_by_name():
     algorithm = AlgorithmConfig(gamma=0.9, tau=0.02, actor_lr=3e-4, critic_lr=2e-3, batch_size=64, target_noise=0.3,
                                 target_noise_clip=0.4, policy_delay=3, hidden_width=17, hidden_depth=3,
-                                critic_layer_norm=True, learning_starts=500, updates_per_step=2.0, lr_decay_from=1000,
+                                critic_layer_norm=True, actor_layer_norm=True, learning_starts=500, updates_per_step=2.0, lr_decay_from=1000,
                                 lr_decay_steps=600, lr_final_fraction=0.25)
     spec = td3.TD3Spec.from_config(algorithm, OBS, ACT, LOW, HIGH)
     names = [f.name for f in dataclasses.fields(td3.TD3Spec)
