@@ -85,7 +85,7 @@ SCREEN_TABLES = {
                       "`td3walker sweep benchmarks/sweeps/fast-ema-100k.toml --jobs 1`, 2026-12-23"),
     "fast-actor-ln": (SWEEP_RUNS / "fast-actor-ln", SWEEP_RUNS / "walker-fast-seeds", 60_000, 300.0,
                       ("fast-actor-ln",),
-                      "the git branch `actor-ln`'s sweep file (its copy: sweep.toml), one run at a time, 2026-12-24"),
+                      "`td3walker sweep benchmarks/sweeps/fast-actor-ln-60k.toml --jobs 1`, one run at a time, 2026-12-24"),
 }
 FRESH = "evaluation.json"
 # the shipped policies, in the README's order, with the paper's score and the best published peers

@@ -300,3 +300,60 @@ def test_actions_are_computed_in_float64_so_the_order_of_a_sum_does_not_change_t
     np.testing.assert_array_equal(policy(obs), exact.astype(np.float32))
     np.testing.assert_allclose(policy.act_float32(obs), exact, atol=1e-4)
     assert policy(obs[0]).dtype == policy.act_float32(obs[0]).dtype == np.float32
+
+
+def test_an_actor_with_the_layer_norm_acts_as_the_learners_and_keeps_its_norm_through_its_file_average_and_onnx(tmp_path):
+    """algorithm.actor_layer_norm: the numpy actor against JAX's and against the norm written out
+    in float64; the flag survives the policy file and the average, and ONNX computes the norm."""
+    import jax.numpy as jnp
+    import onnxruntime
+
+    from td3walker import networks
+    from td3walker.export import onnx_model
+    from td3walker.policy import average_policies, load_policy_file
+
+    rng = np.random.default_rng(11)
+    normed, plain = random_policy(rng), random_policy(rng)
+    normed.metadata["actor_layer_norm"] = True
+    obs = rng.standard_normal((64, 24)).astype(np.float32)
+    x = obs.astype(np.float64)
+    for layer in normed.layers[:-1]:
+        h = x @ layer["w"] + layer["b"]
+        x = np.maximum((h - h.mean(axis=1, keepdims=True)) / np.sqrt(h.var(axis=1, keepdims=True) + 1e-5), 0)
+    written_out = np.tanh(x @ normed.layers[-1]["w"] + normed.layers[-1]["b"])
+    np.testing.assert_allclose(normed(obs), written_out, atol=1e-6)
+    np.testing.assert_allclose(normed.act_float32(obs), written_out, atol=1e-5)
+    learners = networks.actor_apply([{k: jnp.asarray(v) for k, v in l.items()} for l in normed.layers],
+                                    jnp.asarray(obs), jnp.ones(4), jnp.zeros(4), True)
+    np.testing.assert_allclose(normed(obs), np.asarray(learners), atol=1e-5)
+    without = Policy(normed.layers, normed.action_low, normed.action_high)
+    assert np.abs(without(obs) - written_out).max() > 0.1  # the norm does change the actions
+
+    loaded = load_policy_file(normed.save(tmp_path / "normed.safetensors"))
+    assert loaded.layer_norm and np.array_equal(loaded(obs), normed(obs))
+    assert not load_policy_file(plain.save(tmp_path / "plain.safetensors")).layer_norm
+    assert "actor_layer_norm" not in json.loads(_raw_metadata(tmp_path / "plain.safetensors"))  # files stay as they were
+
+    other = random_policy(rng)
+    other.metadata["actor_layer_norm"] = True
+    averaged = average_policies([normed, other])
+    assert averaged.layer_norm
+    np.testing.assert_array_equal(averaged(obs), Policy(averaged.layers, averaged.action_low, averaged.action_high,
+                                                        {"actor_layer_norm": True})(obs))
+    with pytest.raises(PolicyFileError, match="layer norm"):
+        average_policies([normed, plain])
+
+    session = onnxruntime.InferenceSession(onnx_model(normed).SerializeToString(), providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(session.run(None, {"obs": obs})[0], normed(obs), atol=1e-5)
+
+    bad = tmp_path / "bad.safetensors"
+    normed.save(bad, actor_layer_norm="yes")
+    with pytest.raises(PolicyFileError, match="actor_layer_norm is 'yes'"):
+        load_policy_file(bad)
+
+
+def _raw_metadata(path):
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="numpy") as f:
+        return f.metadata()["td3walker"]

@@ -256,3 +256,30 @@ def test_snapshot_every_saves_what_an_evaluation_would_take_and_leaves_the_train
     stale.write_bytes(snapshots[2000].read_bytes())
     td3walker.resume(tmp_path / "snap", total_steps=2500, tensorboard=False)
     assert list(snapshot_files(tmp_path / "snap"))[-3:] == [2000, 2256, 2500]  # 2001 gone; chunks on from 2000
+
+
+def test_a_run_with_the_actor_layer_norm_explores_evaluates_and_saves_the_normed_actor(tmp_path, monkeypatch):
+    """With algorithm.actor_layer_norm, every Policy the loop acts with carries the norm; the saved
+    policy acts as the checkpoint's actor through JAX's normed MLP, and replays its evaluation."""
+    import jax.numpy as jnp
+    from safetensors.numpy import load_file
+
+    from td3walker import loop, networks
+    from td3walker.evaluate import run_episodes, training_eval_seed
+
+    explored = []
+    real = loop.Training.exploring_policy
+    monkeypatch.setattr(loop.Training, "exploring_policy", lambda self: explored.append(real(self)) or explored[-1])
+    config = pendulum_config(total_steps=1500, eval_every=750, eval_episodes=1).override(
+        "algorithm.learning_starts", 200).override("algorithm.actor_layer_norm", True)
+    result = td3walker.train(config, tmp_path / "run", tensorboard=False)
+    assert explored and all(p.layer_norm for p in explored)
+    saved = td3walker.load_policy(result.policy_path)
+    assert saved.layer_norm
+    arrays = load_file(str(tmp_path / "run" / "checkpoint.safetensors"))
+    actor = [{k: jnp.asarray(arrays[f"learner.actor[{i}]['{k}']"]) for k in ("w", "b")} for i in range(3)]
+    obs = np.random.default_rng(0).standard_normal((16, 3)).astype(np.float32)
+    scale, offset = (saved.action_high - saved.action_low) / 2, (saved.action_high + saved.action_low) / 2
+    np.testing.assert_allclose(saved(obs), np.asarray(networks.actor_apply(actor, obs, scale, offset, True)), atol=1e-5)
+    replayed = run_episodes(saved.act_float32, "Pendulum-v1", 1, training_eval_seed(config.training.seed))
+    assert read_csv(tmp_path / "run" / "evaluations.csv")[-1]["mean"] == pytest.approx(replayed.mean, abs=0.01)  # the CSV keeps 6 digits
