@@ -1,6 +1,7 @@
 """The command line: a walker smoke run, evaluate, presets, Ctrl-C and every bad-input case."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -127,11 +128,11 @@ def test_the_progress_bar_shows_the_latest_evaluation(tmp_path, monkeypatch):
         "env": {"id": "Pendulum-v1"}, "algorithm": {"hidden_width": 16, "learning_starts": 300, "batch_size": 32},
         "training": {"total_steps": 3000, "eval_every": 1000, "eval_episodes": 1, "checkpoint_every": 0}})
     td3walker.train(config, tmp_path / "run", tensorboard=False)
-    first, second, _ = (f"eval {row['mean']:.1f}" for row in read_csv(tmp_path / "run" / "evaluations.csv"))
-    assert first != second
+    first, second, _ = (row["mean"] for row in read_csv(tmp_path / "run" / "evaluations.csv"))
+    assert abs(first - second) > 0.2  # so that the bar's one decimal tells them apart
     # from the first chunk end after each evaluation to the next evaluation, the bar shows it
-    assert all(first in text for steps, text in shown if 1000 < steps <= 2000)
-    assert all(second in text for steps, text in shown if 2000 < steps < 3000)
+    assert all(shown_eval(text) == pytest.approx(first, abs=0.051) for steps, text in shown if 1000 < steps <= 2000)
+    assert all(shown_eval(text) == pytest.approx(second, abs=0.051) for steps, text in shown if 2000 < steps < 3000)
     assert any(1000 < steps <= 2000 for steps, _ in shown) and any(2000 < steps < 3000 for steps, _ in shown)
 
 
@@ -146,7 +147,14 @@ def test_without_a_terminal_progress_is_a_line_per_evaluation(tmp_path, capsys):
     rows = read_csv(tmp_path / "run" / "evaluations.csv")
     lines = [l for l in err.splitlines() if l.startswith("env steps ")]
     assert [l.split(":")[0] for l in lines] == [f"env steps {int(r['env_steps']):,} of 2,500" for r in rows]
-    assert [f"eval {r['mean']:.1f}," in l for r, l in zip(rows, lines)] == [True] * 3
+    assert [shown_eval(l) for l in lines] == [pytest.approx(r["mean"], abs=0.051) for r in rows]
+
+
+def shown_eval(text: str) -> float | None:
+    """The evaluation a progress line shows, to its one decimal (the CSV keeps 6 digits: each rounding is
+    its own, so the two can differ in that decimal)."""
+    found = re.search(r"eval (-?\d+\.\d)\b", text)
+    return float(found.group(1)) if found else None
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -384,7 +384,8 @@ def test_branch_bad_input(tmp_path, capsys):
                     tensorboard=False)
     changed = {"env.id": "MountainCarContinuous-v0", "algorithm.hidden_width": 64, "algorithm.hidden_depth": 3,
                "algorithm.learning_starts": 100, "algorithm.updates_per_step": 2.0,
-               "training.seed": 5, "algorithm.critic_layer_norm": True}
+               "training.seed": 5, "algorithm.critic_layer_norm": True,
+               "algorithm.actor_layer_norm": True}
     assert sorted(changed) == sorted(BRANCH_FIXED)
     for key, value in changed.items():
         with pytest.raises(TD3WalkerError, match=f"cannot change {key} "):
