@@ -24,8 +24,8 @@ def make_spec(**kw):
 def test_spec_takes_every_hyperparameter_from_the_config_by_name():
     algorithm = AlgorithmConfig(gamma=0.9, tau=0.02, actor_lr=3e-4, critic_lr=2e-3, batch_size=64, target_noise=0.3,
                                 target_noise_clip=0.4, policy_delay=3, hidden_width=17, hidden_depth=3,
-                                critic_layer_norm=True, actor_layer_norm=True, learning_starts=500, updates_per_step=2.0, lr_decay_from=1000,
-                                lr_decay_steps=600, lr_final_fraction=0.25)
+                                critic_layer_norm=True, actor_layer_norm=True, learning_starts=500, updates_per_step=2.0,
+                                lr_decay_from=1000, lr_decay_steps=600, lr_final_fraction=0.25)
     spec = td3.TD3Spec.from_config(algorithm, OBS, ACT, LOW, HIGH)
     names = [f.name for f in dataclasses.fields(td3.TD3Spec)
              if f.name not in ("obs_dim", "act_dim", "action_low", "action_high")]
@@ -55,8 +55,8 @@ def np_mlp(layers, x, normalise=False):
     return x @ np.float64(layers[-1]["w"]) + np.float64(layers[-1]["b"]), pre
 
 
-def np_actor(layers, obs):
-    out, _ = np_mlp(layers, obs)
+def np_actor(layers, obs, normalise=False):
+    out, _ = np_mlp(layers, obs, normalise)
     return np.tanh(out) * (HIGH - LOW) / 2 + (HIGH + LOW) / 2
 
 
@@ -396,6 +396,25 @@ def test_layer_normed_critics_in_the_target_the_loss_and_the_actor_loss(state, r
     np.testing.assert_allclose(td3.actor_loss(spec, state.actor, state.critic, obs), expected, rtol=1e-5, atol=1e-6)
 
     # critic_update uses them: test_critic_update_is_eqs_1_to_3_on_the_target_networks[True]
+
+
+def test_a_layer_normed_actor_in_eq1s_target_action_and_eq4s_loss(state, rng):
+    """algorithm.actor_layer_norm: every hidden layer of the actor (online and target) is normalised
+    before its ReLU, in eq. (1)'s target action and eq. (4)'s loss; the critics stay plain."""
+    spec = make_spec(actor_layer_norm=True)
+    obs = rng.standard_normal((BATCH, OBS)).astype(np.float32) * 3
+    normed = np_actor(to_np(state.actor_target), obs, normalise=True)
+    assert not np.allclose(normed, np_actor(to_np(state.actor_target), obs), atol=1e-3)  # the norm changes mu
+
+    eps = rng.standard_normal((BATCH, ACT)).astype(np.float32)
+    got = np.asarray(td3.target_actions(spec, state.actor_target, obs, eps))
+    expected = np.clip(normed + np.clip(eps, -spec.target_noise_clip, spec.target_noise_clip) * (HIGH - LOW) / 2,
+                       LOW, HIGH)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
+
+    mu = np_actor(to_np(state.actor), obs, normalise=True)
+    expected = -np_q(critic_i(state.critic, 0), obs, mu.astype(np.float32)).mean()
+    np.testing.assert_allclose(td3.actor_loss(spec, state.actor, state.critic, obs), expected, rtol=1e-5, atol=1e-6)
 
 
 def test_layer_norm_and_its_written_out_gradient_against_numpy(rng):
