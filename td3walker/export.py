@@ -17,7 +17,7 @@ import numpy as np
 
 from td3walker.errors import ARG, TD3WalkerError, install_extra
 from td3walker.files import write_atomic
-from td3walker.policy import Policy
+from td3walker.policy import LAYER_NORM_EPS, Policy
 
 OPSET = 17
 
@@ -42,7 +42,7 @@ def onnx_model(policy: Policy):
                 width = layer["b"].shape[0]
                 constants[f"ones{i}"], constants[f"zeros{i}"] = np.ones(width), np.zeros(width)
                 nodes.append(helper.make_node("LayerNormalization", [x, f"ones{i}", f"zeros{i}"], [f"h{i}_norm"],
-                                              axis=-1, epsilon=1e-5))
+                                              axis=-1, epsilon=LAYER_NORM_EPS))
                 x = f"h{i}_norm"
             nodes.append(helper.make_node("Relu", [x], [f"h{i}_relu"]))
             x = f"h{i}_relu"

@@ -23,6 +23,7 @@ AVERAGE_NAME = "average.safetensors"  # and, if asked for, the average of its ev
 EVAL_POLICIES = "eval-policies"  # and every evaluated policy, as eval-policies/step-N.safetensors
 SNAPSHOTS = "snapshots"  # with training.snapshot_every: unevaluated policies, snapshots/step-N.safetensors
 METADATA_KEY = "td3walker"
+LAYER_NORM_EPS = 1e-5  # networks.layer_norm's, which the learner's actor uses
 
 
 @dataclass
@@ -105,7 +106,7 @@ class Policy:
         return path
 
 
-def layer_norm(x: np.ndarray, eps: float = 1e-5) -> np.ndarray:
+def layer_norm(x: np.ndarray, eps: float = LAYER_NORM_EPS) -> np.ndarray:
     """``networks.layer_norm`` in numpy: each row to zero mean and unit variance, in x's dtype."""
     centred = x - x.mean(axis=-1, keepdims=True)
     return centred / np.sqrt((centred * centred).mean(axis=-1, keepdims=True) + x.dtype.type(eps))
