@@ -130,13 +130,15 @@ def compare(policies: list[str | Path], env_id: str | None = None, episodes: int
     return compare_policies([str(p) for p in policies], env_id, episodes, seed)
 
 
-def report(run_dir: str | Path, thresholds: list[float] | None = None, snapshots: bool = False):
+def report(run_dir: str | Path, thresholds: list[float] | None = None, snapshots: bool = False,
+           windows=()):
     """When the run first evaluated at or above each threshold (default on the walkers: 250, 280,
     300) and how well it held it: a ``td3walker.reports.RunReport``. ``snapshots``: also on its
-    snapshots, played on its own evaluation episodes."""
+    snapshots, played on its own evaluation episodes. ``windows``: (after, until] spans of env
+    steps (until None: to the end), each with its evaluations' mean and its training falls."""
     from td3walker.reports import report_run
 
-    return report_run(run_dir, thresholds, snapshots)
+    return report_run(run_dir, thresholds, snapshots, windows)
 
 
 def export_onnx(policy: Policy | str | Path, path: str | Path) -> Path:

@@ -129,7 +129,20 @@ def _add_report(sub) -> None:
                         "on the lander: 200, 250, 280)")
     report.add_argument("--snapshots", action="store_true",
                         help="also play the runs' snapshots (training.snapshot_every) on their own evaluation episodes")
+    report.add_argument("--window", type=_window, action="append", default=[], metavar="AFTER:UNTIL",
+                        help="also the evaluations' mean score and fall rate and the training episodes' fall share "
+                        "over env steps after AFTER up to UNTIL, e.g. 300k:600k, or 1.5M: to the end (repeatable)")
     report.add_argument("--markdown", action="store_true", help="a markdown table")
+
+
+def _window(text: str) -> tuple[int, int | None]:
+    from td3walker.reports import parse_window
+
+    try:
+        return parse_window(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not AFTER:UNTIL in env steps with AFTER < UNTIL "
+                                         "(e.g. 300k:600k, or 1.5M: to the end)") from None
 
 
 def _add_demo(sub) -> None:
@@ -397,7 +410,7 @@ def cmd_report(args) -> int:
     from td3walker.api import report
     from td3walker.reports import render
 
-    print(render([report(run, args.threshold, args.snapshots) for run in args.runs], args.markdown))
+    print(render([report(run, args.threshold, args.snapshots, args.window) for run in args.runs], args.markdown))
     return 0
 
 

@@ -2,7 +2,8 @@
 
 For each threshold X a run's report gives the env steps, training episodes and wall time to
 its first evaluation >= X, the share of its later evaluations >= X and the worst of them; and
-its best and final evaluations. With ``snapshots``, the run's snapshots
+its best and final evaluations. With ``windows`` (spans of env steps), the mean score and fall
+rate of the evaluations in each span and the share of its training episodes that fell. With ``snapshots``, the run's snapshots
 (``training.snapshot_every``) are played on the episodes of its own evaluations, a finer grid
 that the run itself did not pay for; their scores are kept in
 ``RUN_DIR/snapshot-evaluations.csv`` so that none is played twice.
@@ -51,6 +52,18 @@ class RunReport:
     final: float | None
     milestones: list[Milestone]
     snapshot_milestones: list[Milestone] = field(default_factory=list)  # on the snapshots' finer grid
+    windows: list[Window] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Window:
+    after: int  # env steps, excluded: the window is (after, until]
+    until: int | None  # included; None: to the end of the run
+    evaluations: int  # that ended in the window
+    mean: float | None  # the mean of their means
+    fall_rate: float | None  # the mean of their fall rates (None: not logged)
+    episodes: int  # training episodes that ended in the window
+    training_falls: float | None  # the share of them that fell (None: not logged)
 
 
 # per task family: (the score that counts as solving it, gymnasium's; the thresholds a report shows)
@@ -89,7 +102,25 @@ def milestones(rows: list[dict], thresholds, episodes_rows: list[dict], clock: s
     return found
 
 
-def report_run(run_dir: str | Path, thresholds=None, snapshots: bool = False) -> RunReport:
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def windows_of(evals: list[dict], episodes: list[dict], spans) -> list[Window]:
+    """For each span (after, until] of env steps: its evaluations' mean score and fall rate, and
+    the share of the training episodes that ended in it that fell."""
+    found = []
+    for after, until in spans:
+        def inside(row):
+            return row["env_steps"] > after and (until is None or row["env_steps"] <= until)
+        ev, ep = [r for r in evals if inside(r)], [r for r in episodes if inside(r)]
+        found.append(Window(after, until, len(ev), _mean([r["mean"] for r in ev]),
+                            _mean([r["fall_rate"] for r in ev]) if ev and "fall_rate" in ev[0] else None,
+                            len(ep), _mean([r["fell"] for r in ep]) if ep and "fell" in ep[0] else None))
+    return found
+
+
+def report_run(run_dir: str | Path, thresholds=None, snapshots: bool = False, windows=()) -> RunReport:
     run_dir = Path(run_dir)
     episodes, evals = read_run(run_dir)
     if not (run_dir / "config.toml").is_file():
@@ -101,7 +132,8 @@ def report_run(run_dir: str | Path, thresholds=None, snapshots: bool = False) ->
     best = max(evals, key=lambda r: r["mean"]) if evals else None
     report = RunReport(run_dir, env_id, int(episodes[-1]["env_steps"]) if episodes else 0, len(evals),
                        best["mean"] if best else None, int(best["env_steps"]) if best else None,
-                       evals[-1]["mean"] if evals else None, milestones(evals, thresholds, episodes))
+                       evals[-1]["mean"] if evals else None, milestones(evals, thresholds, episodes),
+                       windows=windows_of(evals, episodes, windows))
     if snapshots:
         rows = evaluate_snapshots(run_dir, TD3Config.from_toml(run_dir / "config.toml"))
         for row in rows:  # when its score would have been known, had the run stopped to evaluate it
@@ -145,6 +177,44 @@ def _cells(m: Milestone) -> list[str]:
     return [f">= {m.threshold:g}", f"{m.env_steps:,}", str(m.episodes), clock, share, worst]
 
 
+def steps_text(n: int) -> str:
+    """325000 -> 325k, 1525000 -> 1.525M: the short form windows are written in (else 2,494,328)."""
+    if n % 1000 or n == 0:
+        return f"{n:,}"
+    return f"{n / 1e6:g}M" if n >= 1_000_000 else f"{n // 1000}k"
+
+
+def parse_steps(text: str) -> int:
+    """'325k' -> 325000, '1.5M' -> 1500000, '2000' -> 2000; ValueError if not a whole count."""
+    scale = {"k": 1_000, "M": 1_000_000}.get(text[-1:], 1)
+    number = float(text[:-1] if scale > 1 else text)
+    if number < 0 or number * scale != int(number * scale):
+        raise ValueError(text)
+    return int(number * scale)
+
+
+def parse_window(text: str) -> tuple[int, int | None]:
+    """'AFTER:UNTIL' -> (after, until), UNTIL empty for the end of the run; ValueError if not so."""
+    after, sep, until = text.partition(":")
+    if not sep:
+        raise ValueError(text)
+    span = (parse_steps(after), parse_steps(until) if until else None)
+    if span[1] is not None and span[1] <= span[0]:
+        raise ValueError(text)
+    return span
+
+
+def _window_cells(w: Window) -> list[str]:
+    span = f"({steps_text(w.after)}, {'end' if w.until is None else steps_text(w.until)}]"
+    mean = "-" if w.mean is None else f"{w.mean:.1f}"
+    falls = "-" if w.fall_rate is None else f"{w.fall_rate:.1%}"
+    training = "-" if w.training_falls is None else f"{w.training_falls:.1%}"
+    return [span, str(w.evaluations), mean, falls, str(w.episodes), training]
+
+
+WINDOW_HEADER = ["run", "env steps", "evaluations", "mean", "falls", "training episodes", "fell"]
+
+
 HEADER = ["run", "first evaluation", "env steps", "episodes", "wall time", "later >= it", "worst later"]
 
 
@@ -157,6 +227,9 @@ def render(reports: list[RunReport], markdown: bool = False) -> str:
         for m in r.snapshot_milestones:
             rows.append([f"{r.run_dir} (snapshots)"] + _cells(m))
     lines = table(HEADER, rows, markdown)
+    windows = [[str(r.run_dir)] + _window_cells(w) for r in reports for w in r.windows]
+    if windows:
+        lines += [""] + table(WINDOW_HEADER, windows, markdown)
     lines.append("")
     for r in reports:
         best = "none" if r.best is None else f"{r.best:.1f} at {r.best_at:,}"

@@ -184,6 +184,32 @@ def test_report_gives_the_first_evaluation_at_each_threshold_and_how_it_held(tmp
     assert "not a run directory" in capsys.readouterr().err
 
 
+def test_report_windows_average_the_evaluations_and_training_falls_in_each_span(tmp_path, capsys):
+    fake_run(tmp_path / "run", [100.0, 200.0, 300.0, 250.0, 310.0, 320.0])
+    evals = (tmp_path / "run" / "evaluations.csv").read_text().splitlines()
+    falls = [0.5, 0.4, 0.1, 0.3, 0.0, 0.2]  # fall_rate is the 7th column
+    (tmp_path / "run" / "evaluations.csv").write_text("\n".join(
+        [evals[0]] + [",".join(line.split(",")[:6] + [str(f)] + line.split(",")[7:]) for line, f in zip(evals[1:], falls)]))
+    episodes = (tmp_path / "run" / "episodes.csv").read_text().splitlines()  # one every 250 env steps
+    (tmp_path / "run" / "episodes.csv").write_text("\n".join(
+        [episodes[0]] + [line.replace(",250,0,", f",250,{int(i % 3 == 0)},") for i, line in enumerate(episodes[1:], 1)]))
+    report = td3walker.report(tmp_path / "run", windows=[(1000, 3000), (3000, None)])
+    first, rest = report.windows
+    assert (first.evaluations, first.mean, first.fall_rate) == (2, 250.0, pytest.approx(0.25))  # 2000 and 3000
+    assert first.episodes == 8 and first.training_falls == pytest.approx(3 / 8)  # episodes 5-12: 6, 9, 12 fell
+    assert (rest.evaluations, rest.mean, rest.fall_rate) == (3, pytest.approx(880 / 3), pytest.approx(0.5 / 3))
+    assert rest.episodes == 12 and rest.training_falls == pytest.approx(4 / 12)  # 13-24: 15, 18, 21, 24
+    assert main(["report", str(tmp_path / "run"), "--window", "1k:3k", "--window", "0.003M:", "--markdown"]) == 0
+    out = capsys.readouterr().out
+    assert f"| {tmp_path / 'run'} | (1k, 3k] | 2 | 250.0 | 25.0% | 8 | 37.5% |" in out
+    assert f"| {tmp_path / 'run'} | (3k, end] | 3 | 293.3 | 16.7% | 12 | 33.3% |" in out
+    for bad in ("3k:1k", "1k", "a:b", "1.5:"):
+        with pytest.raises(SystemExit) as stop:
+            main(["report", str(tmp_path / "run"), "--window", bad])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert stop.value.code == 2 and len(err) == 1 and f"--window: '{bad}' is not AFTER:UNTIL" in err[0]
+
+
 def test_report_snapshots_plays_each_on_the_runs_own_evaluation_episodes(tmp_path):
     config = td3walker.TD3Config.from_dict({
         "env": {"id": "Pendulum-v1"},
