@@ -114,11 +114,10 @@ PRESETS = [
     ("walker-baseline", "none: plain TD3", "no seed reached 300 in 300k env steps: 3 of it, 5 of the paper's baseline "
      "(it with a time-out terminal too)"),
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
-    ("hardcore-plus", "width 256, layer-normed critics, batches of 128, weight average from 1.5M",
-     "seed 2: 2.65M env steps in 2 hours, its 1.5M-2.625M average the shipped policy; seed 3 (new), 2 hours alone on a "
-     "slower host (2.29M env steps): 285.8 on 100 fresh episodes, 8% falls; seed 4 (new), alone on it (2.49M): 293.1, "
-     "8% falls; seed 5 (new), on it (2.51M): 278.4, 11% falls; seed 6 (new), on a fast host (its 2.65M in 1 h 58 min): "
-     "302.6, 5% falls"),
+    ("hardcore-plus", "width 256, layer-normed critics and actor, batches of 128, weight average from 1.5M",
+     "with the actor's layer norm (since 2026-12-25), seeds 2-6 from scratch to their 2 hours' env steps (2.29M-2.65M): "
+     "305.3, 297.8, 289.7, 296.8 and 296.6 on 100 fresh episodes, 4-10% falls; without it (the shipped policy's "
+     "recipe): 300.9 (seed 2, the shipped policy), 285.8, 293.1, 278.4 and 302.6, 5-11% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k; weight average of the policies from 150k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",

@@ -103,6 +103,7 @@ def test_presets_lists_each(capsys):
     assert "layer-normed critics, batches of 128, 3 updates per env step" in fast and "fall reward -10," in fast
     plus = next(l for l in out.splitlines() if l.startswith("hardcore-plus "))
     assert "batches of 128" in plus and " 2,650,000 " in plus  # its batch and its budget
+    assert "layer-normed actor" in plus and "layer-normed actor" not in fast
     marked = [l.split()[0] for l in out.splitlines() if l.split() and l.split()[1:2] == ["*"]]
     assert marked == ["walker"] and "* the default" in out  # the preset `td3walker train` takes
     assert "LunarLanderContinuous-v3" in next(l for l in out.splitlines() if l.startswith("lunar "))

@@ -18,7 +18,9 @@ def test_presets_exist_and_differ_as_documented():
     plus = TD3Config.preset("hardcore-plus")  # the faithful preset plus switches, batches of 128, a longer budget
     assert plus.algorithm.hidden_width == 256 and plus.algorithm.critic_layer_norm and plus.algorithm.batch_size == 128
     faithful = plus.override("training.average_from", 0).override("algorithm.hidden_width", 190)
+    assert plus.algorithm.actor_layer_norm and not hardcore.algorithm.actor_layer_norm
     faithful = faithful.override("algorithm.critic_layer_norm", False).override("algorithm.batch_size", 256)
+    faithful = faithful.override("algorithm.actor_layer_norm", False)
     faithful = faithful.override("training.total_steps", 2_000_000)
     assert faithful.override("training.preset", "hardcore") == hardcore
     assert hardcore.training.average_from == 0 and plus.training.average_from == 1_500_000
