@@ -3,9 +3,9 @@
 For each threshold X a run's report gives the env steps, training episodes and wall time to
 its first evaluation >= X, the share of its later evaluations >= X and the worst of them; and
 its best and final evaluations. With ``windows`` (spans of env steps), the mean score and fall
-rate of the evaluations in each span and the share of its training episodes that fell. With ``snapshots``, the run's snapshots
-(``training.snapshot_every``) are played on the episodes of its own evaluations, a finer grid
-that the run itself did not pay for; their scores are kept in
+rate of the evaluations in each span and the share of its training episodes that fell. With
+``snapshots``, the run's snapshots (``training.snapshot_every``) are played on the episodes of
+its own evaluations, a finer grid that the run itself did not pay for; their scores are kept in
 ``RUN_DIR/snapshot-evaluations.csv`` so that none is played twice.
 """
 
@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -188,7 +189,7 @@ def parse_steps(text: str) -> int:
     """'325k' -> 325000, '1.5M' -> 1500000, '2000' -> 2000; ValueError if not a whole count."""
     scale = {"k": 1_000, "M": 1_000_000}.get(text[-1:], 1)
     number = float(text[:-1] if scale > 1 else text)
-    if number < 0 or number * scale != int(number * scale):
+    if not math.isfinite(number) or number < 0 or number * scale != int(number * scale):
         raise ValueError(text)
     return int(number * scale)
 

@@ -203,9 +203,9 @@ def test_report_windows_average_the_evaluations_and_training_falls_in_each_span(
     out = capsys.readouterr().out
     assert f"| {tmp_path / 'run'} | (1k, 3k] | 2 | 250.0 | 25.0% | 8 | 37.5% |" in out
     assert f"| {tmp_path / 'run'} | (3k, end] | 3 | 293.3 | 16.7% | 12 | 33.3% |" in out
-    for bad in ("3k:1k", "1k", "a:b", "1.5:"):
+    for bad in ("3k:1k", "1k", "a:b", "1.5:", "inf:", "-1k:2k", "1k:1k"):
         with pytest.raises(SystemExit) as stop:
-            main(["report", str(tmp_path / "run"), "--window", bad])
+            main(["report", str(tmp_path / "run"), f"--window={bad}"])
         err = capsys.readouterr().err.strip().splitlines()
         assert stop.value.code == 2 and len(err) == 1 and f"--window: '{bad}' is not AFTER:UNTIL" in err[0]
 
