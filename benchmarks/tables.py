@@ -60,6 +60,10 @@ SEED_TABLES = {
                             "seeds 3-5: `td3walker sweep benchmarks/sweeps/hardcore-seeds.toml --jobs 1`, alone, 2026-12-18; "
                             "seed 6: the same settings by `td3walker train --preset hardcore-plus --seed 6 --set "
                             "training.time_limit=7200`, 2026-12-21", None),
+    "hardcore-seeds-actorln-runs": (SWEEP_RUNS / "hardcore-seeds-actorln",
+                                    "`td3walker sweep benchmarks/sweeps/hardcore-seeds-actorln.toml --jobs 1`, one run "
+                                    "at a time, 2026-12-25 (seed 7: the CI suite at nice 19 beside its first 35 min)",
+                                    None),
 }
 # each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
 # (the candidates' runs, the preset's runs of the same seeds, the budget in env steps, the threshold, the
@@ -117,7 +121,8 @@ PRESETS = [
     ("hardcore-plus", "width 256, layer-normed critics and actor, batches of 128, weight average from 1.5M",
      "with the actor's layer norm (since 2026-12-25), seeds 2-6 from scratch to their 2 hours' env steps (2.29M-2.65M): "
      "305.3, 297.8, 289.7, 296.8 and 296.6 on 100 fresh episodes, 4-10% falls; without it (the shipped policy's "
-     "recipe): 300.9 (seed 2, the shipped policy), 285.8, 293.1, 278.4 and 302.6, 5-11% falls"),
+     "recipe): 300.9 (seed 2, the shipped policy), 285.8, 293.1, 278.4 and 302.6, 5-11% falls; as it ships, seed 7 "
+     "(new, its 2.65M env steps in 1 h 29 min): 288.6, 10% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k; weight average of the policies from 150k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
