@@ -120,8 +120,8 @@ PRESETS = [
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
     ("hardcore-plus", "width 256, layer-normed critics and actor, batches of 128, weight average from 1.5M",
      "with the actor's layer norm (since 2026-12-25), seeds 2-6 from scratch to their 2 hours' env steps (2.29M-2.65M): "
-     "305.3, 297.8, 289.7, 296.8 and 296.6 on 100 fresh episodes, 4-10% falls; without it (the shipped policy's "
-     "recipe): 300.9 (seed 2, the shipped policy), 285.8, 293.1, 278.4 and 302.6, 5-11% falls; as it ships, seed 7 "
+     "305.3 (seed 2, shipped since 2026-12-25), 297.8, 289.7, 296.8 and 296.6 on 100 fresh episodes, 4-10% falls; "
+     "without it: 300.9 (seed 2, shipped until then), 285.8, 293.1, 278.4 and 302.6, 5-11% falls; as it ships, seed 7 "
      "(new, its 2.65M env steps in 1 h 29 min): 288.6, 10% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k; weight average of the policies from 150k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),

@@ -288,13 +288,16 @@ def test_actions_are_computed_in_float64_so_the_order_of_a_sum_does_not_change_t
     layers = [dict(layer) for layer in policy.layers]
     layers[0] = {"w": layers[0]["w"][:, order], "b": layers[0]["b"][order]}
     layers[1] = dict(layers[1], w=layers[1]["w"][order])
-    permuted = Policy(layers, policy.action_low, policy.action_high)
+    permuted = Policy(layers, policy.action_low, policy.action_high, policy.metadata)
+    assert policy.layer_norm  # the shipped hardcore actor has the norm: it is checked too
     obs = np.random.default_rng(1).standard_normal((2000, policy.obs_dim)).astype(np.float32)
     assert not np.array_equal(permuted.act_float32(obs), policy.act_float32(obs))
     np.testing.assert_array_equal(permuted(obs), policy(obs))
     x = np.float64(obs)
     for layer in policy.layers[:-1]:
-        x = np.maximum(x @ np.float64(layer["w"]) + layer["b"], 0)
+        h = x @ np.float64(layer["w"]) + layer["b"]
+        h = (h - h.mean(axis=1, keepdims=True)) / np.sqrt(h.var(axis=1, keepdims=True) + 1e-5)
+        x = np.maximum(h, 0)
     scale, offset = (policy.action_high - policy.action_low) / 2, (policy.action_high + policy.action_low) / 2
     exact = np.tanh(x @ np.float64(policy.layers[-1]["w"]) + policy.layers[-1]["b"]) * scale + offset
     np.testing.assert_array_equal(policy(obs), exact.astype(np.float32))
