@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
-import platform
 import shutil
 from pathlib import Path
 
@@ -44,16 +42,17 @@ def step_window(text: str) -> tuple[int, int]:
     return start, end
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores ({cpu}), no GPU, Python {platform.python_version()}"
+def machines(run: Path) -> str:
+    """Where the run trained, from its hosts.csv (a row each time it started or resumed), else this host's."""
+    from td3walker.hosts import describe, read_hosts, this_host
+
+    rows = read_hosts(run)
+    if not rows:
+        return f"not recorded by the run (trained before td3walker kept hosts.csv); card written on {describe(this_host(0))}"
+    parts = [f"{describe(row)} from env step {int(row['env_steps'])} ({row['started'][:10]})" for row in rows]
+    if len({describe(row) for row in rows}) == 1:
+        return f"{describe(rows[0])} ({len(rows)} part{'s' if len(rows) > 1 else ''}, from {rows[0]['started'][:10]})"
+    return "; ".join(parts)
 
 
 def first_reaching(milestone) -> str:
@@ -174,7 +173,7 @@ Deterministic actor (numpy) trained by td3walker. Load it with
 - whole run: {final['steps_trained']} env steps, {final['episodes_trained']} episodes (the last one ended at
   {last['wall_seconds'] / 3600:.2f} h wall)
 {firsts}
-- machine: {machine()}; card written {datetime.date.today()}
+- machine: {machines(run)}; card written {datetime.date.today()}
 
 {args.note}
 

@@ -33,6 +33,7 @@ from td3walker.counters import Counters
 from td3walker.errors import ARG, ARG_RESUME, CheckpointError, TD3WalkerError, TrainingDiverged
 from td3walker.evaluate import EvalResult
 from td3walker.evaluator import Evaluator, run_clock
+from td3walker.hosts import record_host
 from td3walker.learner import Learner
 from td3walker.policy import BEST_NAME, POLICY_NAME, Policy
 from td3walker.rundir import CONFIG_NAME, RunDir, copy_for_branch, default_run_dir
@@ -238,6 +239,7 @@ def run_loop(training: Training, progress: bool = False) -> RunResult:
     with run.stop as stop:
         try:
             run.learner.start()
+            record_host(run.run_dir.path, counters.env_steps)  # where this part of the run trains: for its cards
             while not t.budget_spent(counters.env_steps, run.clock()) and stop.signal is None:
                 before, n = counters.env_steps, chunk_length(run.config, counters.env_steps)
                 run.mark_chunk_start()

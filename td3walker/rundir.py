@@ -1,8 +1,8 @@
 """The run directory: its config, lock, logs, checkpoint and policy files, and rolling it back.
 
-A run directory holds ``config.toml`` (the resolved config), ``episodes.csv`` and
-``evaluations.csv``, TensorBoard events in ``tb/``, ``checkpoint.safetensors``, and the
-policy files (``policy``, ``best``, ``average``, ``eval-policies/``, ``snapshots/``). While a
+A run directory holds ``config.toml`` (the resolved config), ``hosts.csv`` (the machines it
+trained on: ``hosts``), ``episodes.csv`` and ``evaluations.csv``, TensorBoard events in
+``tb/``, ``checkpoint.safetensors``, and the policy files (``policy``, ``best``, ``average``, ``eval-policies/``, ``snapshots/``). While a
 process trains in it, it holds the directory's lock. Every file is written atomically.
 """
 

@@ -76,6 +76,9 @@ def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
     (run / "episodes.csv").write_text(
         "episode,env_steps,return,training_return,length,fell,reached_goal,sigma,wall_seconds\n"
         + "".join(f"{e},{e * 100},-100,-1,100,1,0,0.1,{e * 10}\n" for e in range(1, 31)))
+    (run / "hosts.csv").write_text("started,env_steps,cores,cpu,device,python,jax,td3walker\n"
+                                   "2026-12-01T10:00:00+00:00,0,2,Some CPU,cpu,3.11.7,0.4.1,0.1.0\n"
+                                   "2026-12-02T10:00:00+00:00,2000,16,Other CPU,cpu,3.11.7,0.4.1,0.1.0\n")
     out = tmp_path / "shipped"
     subprocess.run([sys.executable, str(BENCHMARKS / "ship_policy.py"), str(run), "--name", "test-policy",
                     "--command", "td3walker train ...", "--average", "2000:3000", "--episodes", "1",
@@ -88,5 +91,7 @@ def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
     assert "the weight average of the 2 policies the run evaluated from 2000 to 3000 env steps" in card
     assert "| fall |" in card and "--by-outcome" in card  # how its episodes ended (v3: no obstacle to name)
     assert "- first evaluation >= 300: none" in card
+    assert ("- machine: 2 cores (Some CPU), no GPU, Python 3.11.7 from env step 0 (2026-12-01); 16 cores (Other CPU), "
+            "no GPU, Python 3.11.7 from env step 2000 (2026-12-02); card written") in card  # where it trained
     assert (out / "test-policy.png").stat().st_size > 0
 

@@ -108,6 +108,24 @@ def test_resume_can_extend_the_budget(tmp_path):
     assert raw.count(b"\n") > 2 and raw.count(b"\r\n") == raw.count(b"\n")
 
 
+def test_each_start_of_a_run_records_the_machine_it_trains_on(tmp_path):
+    """hosts.csv: a row when the run starts and one when it resumes, from the env step it resumed at."""
+    import os
+    import platform
+
+    from td3walker.hosts import describe, read_hosts
+
+    short = config().override("training.total_steps", 1000).override("training.eval_every", 0)
+    td3walker.train(short, tmp_path / "run", tensorboard=False)
+    td3walker.resume(tmp_path / "run", total_steps=1500, tensorboard=False)
+    rows = read_hosts(tmp_path / "run")
+    assert [row["env_steps"] for row in rows] == ["0", "1000"]
+    assert all(row["cores"] == str(os.cpu_count()) and row["python"] == platform.python_version()
+               and row["device"] == "cpu" and row["jax"] != "-" for row in rows)
+    assert rows[0]["started"] <= rows[1]["started"]
+    assert describe(rows[0]).startswith(f"{os.cpu_count()} cores (") and "no GPU" in describe(rows[0])
+
+
 def test_resume_bad_input(tmp_path, capsys):
     with pytest.raises(CheckpointError, match="not a run directory"):
         td3walker.resume(tmp_path)

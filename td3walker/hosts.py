@@ -1,0 +1,71 @@
+"""The machines a run trained on: RUN_DIR/hosts.csv gets a row each time training starts or
+resumes there (when, from which env step, the cores, the CPU, JAX's device, Python, JAX and td3walker), so
+that a model card says where its policy trained rather than where the card was written.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import platform
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+from td3walker import files
+
+HOSTS_NAME = "hosts.csv"
+FIELDS = ("started", "env_steps", "cores", "cpu", "device", "python", "jax", "td3walker")
+
+
+def cpu_name() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo), else what platform knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def version(package: str) -> str:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return "-"
+
+
+def this_host(env_steps: int) -> dict[str, str]:
+    """This machine, as a hosts.csv row for training that starts at ``env_steps``."""
+    import jax
+
+    return {"started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "env_steps": str(env_steps),
+            "cores": str(os.cpu_count()), "cpu": cpu_name(), "device": jax.default_backend(),
+            "python": platform.python_version(), "jax": version("jax"), "td3walker": version("td3walker")}
+
+
+def describe(row: dict[str, str]) -> str:
+    """A row as a card says it: '2 cores (AMD EPYC), no GPU, Python 3.11.7'."""
+    device = "no GPU" if row.get("device", "cpu") == "cpu" else f"JAX on {row['device']}"
+    return f"{row['cores']} cores ({row['cpu']}), {device}, Python {row['python']}"
+
+
+def read_hosts(run_dir: str | Path) -> list[dict[str, str]]:
+    """RUN_DIR/hosts.csv's rows, oldest first ([] for a run trained before td3walker kept them)."""
+    path = Path(run_dir) / HOSTS_NAME
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def record_host(run_dir: str | Path, env_steps: int) -> None:
+    """Add this machine to RUN_DIR/hosts.csv (the whole file rewritten atomically: it is a few rows)."""
+    rows = read_hosts(run_dir) + [this_host(env_steps)]
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=FIELDS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    files.write_text(Path(run_dir) / HOSTS_NAME, text.getvalue())
