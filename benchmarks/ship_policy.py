@@ -49,10 +49,9 @@ def machines(run: Path) -> str:
     rows = read_hosts(run)
     if not rows:
         return f"not recorded by the run (trained before td3walker kept hosts.csv); card written on {describe(this_host(0))}"
-    parts = [f"{describe(row)} from env step {int(row['env_steps'])} ({row['started'][:10]})" for row in rows]
-    if len({describe(row) for row in rows}) == 1:
+    if len({describe(row) for row in rows}) == 1:  # one machine, however many times the run resumed on it
         return f"{describe(rows[0])} ({len(rows)} part{'s' if len(rows) > 1 else ''}, from {rows[0]['started'][:10]})"
-    return "; ".join(parts)
+    return "; ".join(f"{describe(row)} from env step {int(row['env_steps'])} ({row['started'][:10]})" for row in rows)
 
 
 def first_reaching(milestone) -> str:
