@@ -63,7 +63,7 @@ SEED_TABLES = {
     "hardcore-seeds-actorln-runs": (SWEEP_RUNS / "hardcore-seeds-actorln",
                                     "`td3walker sweep benchmarks/sweeps/hardcore-seeds-actorln.toml --jobs 1`, one run "
                                     "at a time, 2026-12-25 (seed 7: the CI suite at nice 19 beside its first 35 min; seed 8: over two sessions, "
-                                    "the CI suite beside part of the first)",
+                                    "the CI suite beside part of the first; seed 9: the CI suite beside its first 35 and last 30 min)",
                                     None),
 }
 # each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
@@ -123,7 +123,7 @@ PRESETS = [
      "with the actor's layer norm (since 2026-12-25), seeds 2-6 from scratch to their 2 hours' env steps (2.29M-2.65M): "
      "305.3 (seed 2, shipped since 2026-12-25), 297.8, 289.7, 296.8 and 296.6 on 100 fresh episodes, 4-10% falls; "
      "without it: 300.9 (seed 2, shipped until then), 285.8, 293.1, 278.4 and 302.6, 5-11% falls; as it ships, seed 7 "
-     "(new, its 2.65M env steps in 1 h 29 min): 288.6, 10% falls; seed 8 (1 h 34 min): 284.0, 9% falls"),
+     "(new, its 2.65M env steps in 1 h 29 min): 288.6, 10% falls; seed 8 (1 h 34 min): 284.0, 9% falls; seed 9 (1 h 47 min): 295.8, 7% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k; weight average of the policies from 150k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",
