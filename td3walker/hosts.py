@@ -9,11 +9,13 @@ import csv
 import io
 import os
 import platform
+import warnings
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 
 from td3walker import files
+from td3walker.errors import TD3WalkerError
 
 HOSTS_NAME = "hosts.csv"
 FIELDS = ("started", "env_steps", "cores", "cpu", "device", "python", "jax", "td3walker")
@@ -57,13 +59,21 @@ def read_hosts(run_dir: str | Path) -> list[dict[str, str]]:
     path = Path(run_dir) / HOSTS_NAME
     if not path.is_file():
         return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    try:
+        with open(path, newline="") as f:
+            return list(csv.DictReader(f))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise TD3WalkerError(f"{path}: not a readable hosts file ({exc})") from None
 
 
 def record_host(run_dir: str | Path, env_steps: int) -> None:
-    """Add this machine to RUN_DIR/hosts.csv (the whole file rewritten atomically: it is a few rows)."""
-    rows = read_hosts(run_dir) + [this_host(env_steps)]
+    """Add this machine to RUN_DIR/hosts.csv (the whole file rewritten atomically: it is a few rows).
+    A file it cannot read is left as it is, with a warning: it is a record, not what training needs."""
+    try:
+        rows = read_hosts(run_dir) + [this_host(env_steps)]
+    except TD3WalkerError as exc:
+        warnings.warn(f"{exc}; this machine is not added to it", UserWarning, stacklevel=2)
+        return
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=FIELDS, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()

@@ -126,6 +126,18 @@ def test_each_start_of_a_run_records_the_machine_it_trains_on(tmp_path):
     assert describe(rows[0]).startswith(f"{os.cpu_count()} cores (") and "no GPU" in describe(rows[0])
 
 
+def test_a_hosts_file_it_cannot_read_is_left_as_it_is_and_the_run_resumes_with_one_warning(tmp_path):
+    short = config().override("training.total_steps", 1000).override("training.eval_every", 0)
+    td3walker.train(short, tmp_path / "run", tensorboard=False)
+    broken = b"started,env_steps\n\x00\xff garbage\n"
+    (tmp_path / "run" / "hosts.csv").write_bytes(broken)
+    with pytest.warns(UserWarning, match=r"hosts\.csv: not a readable hosts file .*; this machine is not added") as caught:
+        assert main(["train", "--resume", str(tmp_path / "run"), "--steps", "1500", "--quiet"]) == 0
+    assert len([w for w in caught if "hosts.csv" in str(w.message)]) == 1
+    assert (tmp_path / "run" / "hosts.csv").read_bytes() == broken
+    assert td3walker.load_policy(tmp_path / "run" / "policy.safetensors").metadata["steps_trained"] == 1500
+
+
 def test_resume_bad_input(tmp_path, capsys):
     with pytest.raises(CheckpointError, match="not a run directory"):
         td3walker.resume(tmp_path)
