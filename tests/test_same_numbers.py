@@ -22,6 +22,7 @@ import pytest
 
 import td3walker
 from td3walker import TD3Config
+from td3walker.hosts import cpu_name
 
 from run_fingerprint import differences, fingerprint
 
@@ -36,8 +37,7 @@ def cpu() -> str:
         info = Path("/proc/cpuinfo").read_text()
     except OSError:
         return "unknown"
-    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "")
-    return f"{model} ({'avx512f' if ' avx512f' in info else 'no avx512f'})"
+    return f"{cpu_name()} ({'avx512f' if ' avx512f' in info else 'no avx512f'})"
 # what the redesign dropped from the files, not from the numbers: the removed switches'
 # metadata, and the last evaluation's score in a snapshot's metadata (it depended on when
 # the evaluation in flight was collected; a snapshot is unevaluated)
