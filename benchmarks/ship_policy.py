@@ -65,6 +65,7 @@ def first_reaching(milestone) -> str:
 def main() -> None:
     import td3walker
     from td3walker.evaluate import percent
+    from td3walker.errors import TD3WalkerError
     from td3walker.logs import read_run
     from td3walker.outcomes import evaluate_by_outcome, reads
     from td3walker.plots import plot_runs
@@ -91,7 +92,11 @@ def main() -> None:
         parser.error("--average and --select choose the policy in two different ways: give one")
     window = args.average
     run = args.run_dir
-    episodes, evals = read_run(run)
+    try:
+        episodes, evals = read_run(run)
+        machine = machines(run)  # read first: a bad hosts.csv stops the script before its evaluations
+    except TD3WalkerError as exc:
+        parser.error(str(exc))
     chosen = run / "best.safetensors"
     selection = ""
     if args.select:
@@ -172,7 +177,7 @@ Deterministic actor (numpy) trained by td3walker. Load it with
 - whole run: {final['steps_trained']} env steps, {final['episodes_trained']} episodes (the last one ended at
   {last['wall_seconds'] / 3600:.2f} h wall)
 {firsts}
-- machine: {machines(run)}; card written {datetime.date.today()}
+- machine: {machine}; card written {datetime.date.today()}
 
 {args.note}
 

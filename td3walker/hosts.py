@@ -1,5 +1,5 @@
 """The machines a run trained on: RUN_DIR/hosts.csv gets a row each time training starts or
-resumes there (when, from which env step, the cores, the CPU, JAX's device, Python, JAX and td3walker), so
+resumes there (when, from which env step, the cores, the CPU and its widest vector unit, JAX's device, Python, JAX and td3walker), so
 that a model card says where its policy trained rather than where the card was written.
 """
 
@@ -18,7 +18,9 @@ from td3walker import files
 from td3walker.errors import TD3WalkerError
 
 HOSTS_NAME = "hosts.csv"
-FIELDS = ("started", "env_steps", "cores", "cpu", "device", "python", "jax", "td3walker")
+FIELDS = ("started", "env_steps", "cores", "cpu", "device", "python", "jax", "td3walker", "vector_units")
+REQUIRED = FIELDS[:-1]  # files written before vector_units was kept have no such column
+VECTOR_UNITS = ("avx512f", "avx2", "avx", "neon", "asimd")  # the widest first: XLA's float rounding follows them
 
 
 def cpu_name() -> str:
@@ -30,6 +32,18 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def vector_units(cpuinfo: str | None = None) -> str:
+    """The CPU's widest vector instruction set from /proc/cpuinfo's flags ('avx512f', 'avx2', ...), else '-'."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return "-"
+    flags = next((line.split(":", 1)[1].split() for line in cpuinfo.splitlines()
+                  if line.startswith(("flags", "Features"))), [])
+    return next((unit for unit in VECTOR_UNITS if unit in flags), "-")
 
 
 def version(package: str) -> str:
@@ -45,13 +59,15 @@ def this_host(env_steps: int) -> dict[str, str]:
 
     return {"started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "env_steps": str(env_steps),
             "cores": str(os.cpu_count()), "cpu": cpu_name(), "device": jax.default_backend(),
-            "python": platform.python_version(), "jax": version("jax"), "td3walker": version("td3walker")}
+            "python": platform.python_version(), "jax": version("jax"), "td3walker": version("td3walker"),
+            "vector_units": vector_units()}
 
 
 def describe(row: dict[str, str]) -> str:
-    """A row as a card says it: '2 cores (AMD EPYC), no GPU, Python 3.11.7'."""
+    """A row as a card says it: '2 cores (AMD EPYC, avx2), no GPU, Python 3.11.7'."""
     device = "no GPU" if row.get("device", "cpu") == "cpu" else f"JAX on {row['device']}"
-    return f"{row['cores']} cores ({row['cpu']}), {device}, Python {row['python']}"
+    cpu = row["cpu"] if row.get("vector_units") in (None, "", "-") else f"{row['cpu']}, {row['vector_units']}"
+    return f"{row['cores']} cores ({cpu}), {device}, Python {row['python']}"
 
 
 def read_hosts(run_dir: str | Path) -> list[dict[str, str]]:
@@ -61,9 +77,15 @@ def read_hosts(run_dir: str | Path) -> list[dict[str, str]]:
         return []
     try:
         with open(path, newline="") as f:
-            return list(csv.DictReader(f))
+            rows = list(csv.DictReader(f))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise TD3WalkerError(f"{path}: not a readable hosts file ({exc})") from None
+    for number, row in enumerate(rows, start=2):  # line 1 is the header
+        missing = [name for name in REQUIRED if not row.get(name)]
+        if missing or not row["env_steps"].isdigit():
+            raise TD3WalkerError(f"{path}: line {number} is not a hosts row "
+                                 f"({'no ' + ', '.join(missing) if missing else 'env_steps is not a count'})")
+    return rows
 
 
 def record_host(run_dir: str | Path, env_steps: int) -> None:

@@ -60,13 +60,13 @@ def test_throughput_refuses_bad_flags_in_one_line_before_measuring(throughput, m
     assert named in capsys.readouterr().err
 
 
-def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
+def write_shippable_run(run):
+    """A run of three evaluated policies (1000, 2000, 3000 env steps) with its logs, as ship_policy reads it."""
     import numpy as np
     from test_policy import write_run_policies
 
     import td3walker
 
-    run = tmp_path / "run"
     members = write_run_policies(run, np.random.default_rng(9), (1000, 2000, 3000))
     (run / "config.toml").write_text(td3walker.TD3Config.preset("walker").to_toml())
     members[3000].save(run / "policy.safetensors", steps_trained=3000, episodes_trained=30)
@@ -79,6 +79,16 @@ def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
     (run / "hosts.csv").write_text("started,env_steps,cores,cpu,device,python,jax,td3walker\n"
                                    "2026-12-01T10:00:00+00:00,0,2,Some CPU,cpu,3.11.7,0.4.1,0.1.0\n"
                                    "2026-12-02T10:00:00+00:00,2000,16,Other CPU,cpu,3.11.7,0.4.1,0.1.0\n")
+    return members
+
+
+def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
+    import numpy as np
+
+    import td3walker
+
+    run = tmp_path / "run"
+    members = write_shippable_run(run)
     out = tmp_path / "shipped"
     subprocess.run([sys.executable, str(BENCHMARKS / "ship_policy.py"), str(run), "--name", "test-policy",
                     "--command", "td3walker train ...", "--average", "2000:3000", "--episodes", "1",
@@ -94,4 +104,18 @@ def test_ship_policy_average_writes_the_average_and_its_card(tmp_path):
     assert ("- machine: 2 cores (Some CPU), no GPU, Python 3.11.7 from env step 0 (2026-12-01); 16 cores (Other CPU), "
             "no GPU, Python 3.11.7 from env step 2000 (2026-12-02); card written") in card  # where it trained
     assert (out / "test-policy.png").stat().st_size > 0
+
+
+def test_ship_policy_stops_on_a_truncated_hosts_file_with_one_line_before_evaluating(tmp_path):
+    run = tmp_path / "run"
+    write_shippable_run(run)
+    with open(run / "hosts.csv", "a") as f:
+        f.write("2026-12-03T10:00:00+00:00,3000,2,Some")  # a row cut off by a full disk or a kill
+    out = tmp_path / "shipped"
+    done = subprocess.run([sys.executable, str(BENCHMARKS / "ship_policy.py"), str(run), "--name", "test-policy",
+                           "--command", "td3walker train ...", "--average", "2000:3000", "--episodes", "1",
+                           "--out-dir", str(out)], capture_output=True, text=True)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "hosts.csv: line 4 is not a hosts row (no device, python, jax, td3walker)" in done.stderr.splitlines()[-1]
+    assert not out.exists()  # nothing evaluated or written
 

@@ -113,7 +113,7 @@ def test_each_start_of_a_run_records_the_machine_it_trains_on(tmp_path):
     import os
     import platform
 
-    from td3walker.hosts import describe, read_hosts
+    from td3walker.hosts import describe, read_hosts, vector_units
 
     short = config().override("training.total_steps", 1000).override("training.eval_every", 0)
     td3walker.train(short, tmp_path / "run", tensorboard=False)
@@ -124,6 +124,23 @@ def test_each_start_of_a_run_records_the_machine_it_trains_on(tmp_path):
                and row["device"] == "cpu" and row["jax"] != "-" for row in rows)
     assert rows[0]["started"] <= rows[1]["started"]
     assert describe(rows[0]).startswith(f"{os.cpu_count()} cores (") and "no GPU" in describe(rows[0])
+    assert rows[0]["vector_units"] == vector_units() and (rows[0]["vector_units"] in describe(rows[0])
+                                                          or rows[0]["vector_units"] == "-")
+
+
+def test_the_vector_units_are_read_from_the_cpus_flags_and_old_hosts_files_still_read(tmp_path):
+    from td3walker.hosts import describe, read_hosts, vector_units
+
+    x86 = "processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse4_2 avx avx2 fma\n"
+    assert vector_units(x86) == "avx2"
+    assert vector_units(x86.replace("fma", "avx512f avx512bw")) == "avx512f"
+    assert vector_units("processor\t: 0\nFeatures\t: fp asimd evtstrm aes\n") == "asimd"  # aarch64
+    assert vector_units("processor\t: 0\n") == "-"
+    (tmp_path / "hosts.csv").write_text("started,env_steps,cores,cpu,device,python,jax,td3walker\n"
+                                        "2026-12-01T10:00:00+00:00,0,2,Some CPU,cpu,3.11.7,0.4.1,0.1.0\n")
+    rows = read_hosts(tmp_path)  # written before the column was kept
+    assert describe(rows[0]) == "2 cores (Some CPU), no GPU, Python 3.11.7"
+    assert describe({**rows[0], "vector_units": "avx2"}) == "2 cores (Some CPU, avx2), no GPU, Python 3.11.7"
 
 
 def test_a_hosts_file_it_cannot_read_is_left_as_it_is_and_the_run_resumes_with_one_warning(tmp_path):

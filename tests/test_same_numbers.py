@@ -22,7 +22,7 @@ import pytest
 
 import td3walker
 from td3walker import TD3Config
-from td3walker.hosts import cpu_name
+from td3walker.hosts import cpu_name, vector_units
 
 from run_fingerprint import differences, fingerprint
 
@@ -33,11 +33,7 @@ FIXTURE_CPU = "AMD EPYC (no avx512f)"
 
 
 def cpu() -> str:
-    try:
-        info = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return "unknown"
-    return f"{cpu_name()} ({'avx512f' if ' avx512f' in info else 'no avx512f'})"
+    return f"{cpu_name()} ({'avx512f' if vector_units() == 'avx512f' else 'no avx512f'})"
 # what the redesign dropped from the files, not from the numbers: the removed switches'
 # metadata, and the last evaluation's score in a snapshot's metadata (it depended on when
 # the evaluation in flight was collected; a snapshot is unevaluated)
