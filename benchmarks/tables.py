@@ -65,6 +65,10 @@ SEED_TABLES = {
                                     "at a time, 2026-12-25 (seed 7: the CI suite at nice 19 beside its first 35 min; seed 8: over two sessions, "
                                     "the CI suite beside part of the first; seed 9: the CI suite beside its first 35 and last 30 min)",
                                     None),
+    "hardcore-fall10-runs": (SWEEP_RUNS / "hardcore-fall10",
+                             "seed 8: `td3walker train --preset hardcore-plus --seed 8 --set env.fall_reward=-10` (the run of "
+                             "`benchmarks/sweeps/hardcore-fall10.toml`), 2026-12-25, the CI suite at nice 19 beside its first 45 min",
+                             None),
 }
 # each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
 # (the candidates' runs, the preset's runs of the same seeds, the budget in env steps, the threshold, the
