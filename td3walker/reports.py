@@ -14,9 +14,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import math
 import time
 from dataclasses import dataclass, field
+from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 from td3walker.config import TD3Config, env_id_of
@@ -188,10 +188,13 @@ def steps_text(n: int) -> str:
 def parse_steps(text: str) -> int:
     """'325k' -> 325000, '1.5M' -> 1500000, '2000' -> 2000; ValueError if not a whole count."""
     scale = {"k": 1_000, "M": 1_000_000}.get(text[-1:], 1)
-    number = float(text[:-1] if scale > 1 else text)
-    if not math.isfinite(number) or number < 0 or number * scale != int(number * scale):
+    try:  # decimal, not float: 1.025M is 1025000, where float gives 1024999.9999999999
+        number = Decimal(text[:-1] if scale > 1 else text) * scale
+    except InvalidOperation:
+        raise ValueError(text) from None
+    if not number.is_finite() or number < 0 or number != number.to_integral_value():
         raise ValueError(text)
-    return int(number * scale)
+    return int(number)
 
 
 def parse_window(text: str) -> tuple[int, int | None]:

@@ -203,7 +203,11 @@ def test_report_windows_average_the_evaluations_and_training_falls_in_each_span(
     out = capsys.readouterr().out
     assert f"| {tmp_path / 'run'} | (1k, 3k] | 2 | 250.0 | 25.0% | 8 | 37.5% |" in out
     assert f"| {tmp_path / 'run'} | (3k, end] | 3 | 293.3 | 16.7% | 12 | 33.3% |" in out
-    for bad in ("3k:1k", "1k", "a:b", "1.5:", "inf:", "-1k:2k", "1k:1k"):
+    from td3walker.reports import parse_window
+
+    assert parse_window("1.025M:2.65M") == (1_025_000, 2_650_000)  # floats would make 1.025M 1024999.99...
+    assert parse_window("0.0015M:") == (1_500, None)
+    for bad in ("3k:1k", "1k", "a:b", "1.5:", "inf:", "nan:", "-1k:2k", "1k:1k", "0.0000015M:"):
         with pytest.raises(SystemExit) as stop:
             main(["report", str(tmp_path / "run"), f"--window={bad}"])
         err = capsys.readouterr().err.strip().splitlines()
