@@ -23,25 +23,25 @@ REQUIRED = FIELDS[:-1]  # files written before vector_units was kept have no suc
 VECTOR_UNITS = ("avx512f", "avx2", "avx", "neon", "asimd")  # the widest first: XLA's float rounding follows them
 
 
+def cpuinfo() -> str:
+    """Linux's /proc/cpuinfo, '' where there is none."""
+    try:
+        return Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+
+
 def cpu_name() -> str:
     """The CPU's model name (Linux's /proc/cpuinfo), else what platform knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
+    for line in cpuinfo().splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
     return platform.processor() or platform.machine()
 
 
-def vector_units(cpuinfo: str | None = None) -> str:
+def vector_units(info: str | None = None) -> str:
     """The CPU's widest vector instruction set from /proc/cpuinfo's flags ('avx512f', 'avx2', ...), else '-'."""
-    if cpuinfo is None:
-        try:
-            cpuinfo = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            return "-"
-    flags = next((line.split(":", 1)[1].split() for line in cpuinfo.splitlines()
+    flags = next((line.split(":", 1)[1].split() for line in (cpuinfo() if info is None else info).splitlines()
                   if line.startswith(("flags", "Features"))), [])
     return next((unit for unit in VECTOR_UNITS if unit in flags), "-")
 
