@@ -66,8 +66,12 @@ SEED_TABLES = {
                                     "the CI suite beside part of the first; seed 9: the CI suite beside its first 35 and last 30 min)",
                                     None),
     "hardcore-fall10-runs": (SWEEP_RUNS / "hardcore-fall10",
-                             "seed 8: `td3walker train --preset hardcore-plus --seed 8 --set env.fall_reward=-10` (the run of "
-                             "`benchmarks/sweeps/hardcore-fall10.toml`), 2026-12-25, the CI suite at nice 19 beside its first 45 min",
+                             "`td3walker train --preset hardcore-plus --seed S --set env.fall_reward=-10` (the runs of "
+                             "`benchmarks/sweeps/hardcore-fall10.toml`; the preset with no `--set` since), 2026-12-25 (seed 8: the "
+                             "CI suite at nice 19 beside its first 45 min; seed 7: over two sessions, stopped with SIGINT at "
+                             "1,034,920 env steps and resumed by `td3walker train --resume RUN`; 5 min beside seed 8's start, evaluations "
+                             "at nice 5 and the CI suite at nice 19 beside 35 min of the first, the CI suite beside the first 35 min "
+                             "of the second)",
                              None),
 }
 # each screen table, candidates paired seed by seed against the preset's own runs cut to the screen's budget:
@@ -123,11 +127,11 @@ PRESETS = [
     ("walker-baseline", "none: plain TD3", "no seed reached 300 in 300k env steps: 3 of it, 5 of the paper's baseline "
      "(it with a time-out terminal too)"),
     ("hardcore", "the three improvements, width 190", "seed 0, 2M env steps: best evaluation 287.8"),
-    ("hardcore-plus", "width 256, layer-normed critics and actor, batches of 128, weight average from 1.5M",
-     "with the actor's layer norm (since 2026-12-25), seeds 2-6 from scratch to their 2 hours' env steps (2.29M-2.65M): "
-     "305.3 (seed 2, shipped since 2026-12-25), 297.8, 289.7, 296.8 and 296.6 on 100 fresh episodes, 4-10% falls; "
-     "without it: 300.9 (seed 2, shipped until then), 285.8, 293.1, 278.4 and 302.6, 5-11% falls; as it ships, seed 7 "
-     "(new, its 2.65M env steps in 1 h 29 min): 288.6, 10% falls; seed 8 (1 h 34 min): 284.0, 9% falls; seed 9 (1 h 47 min): 295.8, 7% falls"),
+    ("hardcore-plus", "width 256, layer-normed critics and actor, batches of 128, weight average from 1.5M, "
+     "a fall at -10",
+     "as it ships (the fall at -10 since 2026-12-25), seeds 7 and 8 (their 2.65M env steps in 1 h 52 min and 1 h 44 "
+     "min): 297.3 and 297.4 on 100 fresh episodes, 5% and 3% falls; with the paper's fall of -1 until then, the same "
+     "seeds 288.6 and 284.0 (10% and 9% falls), and seeds 2-9 284.0-305.3 (seed 2, the shipped policy), 4-10% falls"),
     ("lunar", "the improvements, a crash for a fall; noise decayed over 100k; weight average of the policies from 150k",
      "all 5 seeds >= 200 by 120k env steps, median 100k; shipped: seed 4's 150k-300k average, 282.8 with no crash"),
     ("td3", "none: plain TD3 with Fujimoto et al.'s reference hyperparameters",

@@ -21,6 +21,8 @@ def test_presets_exist_and_differ_as_documented():
     assert plus.algorithm.actor_layer_norm and not hardcore.algorithm.actor_layer_norm
     faithful = faithful.override("algorithm.critic_layer_norm", False).override("algorithm.batch_size", 256)
     faithful = faithful.override("algorithm.actor_layer_norm", False)
+    assert plus.env.fall_reward == -10.0  # measured better than the paper's -1 on hardcore (docs/benchmarks.md)
+    faithful = faithful.override("env.fall_reward", -1.0)
     faithful = faithful.override("training.total_steps", 2_000_000)
     assert faithful.override("training.preset", "hardcore") == hardcore
     assert hardcore.training.average_from == 0 and plus.training.average_from == 1_500_000

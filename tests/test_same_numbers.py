@@ -44,8 +44,10 @@ WALKER_FAST = {"algorithm.critic_layer_norm": False, "algorithm.batch_size": 256
                "env.fall_reward": -1.0, "training.total_steps": 2500, "algorithm.learning_starts": 1000,
                "algorithm.replay_size": 4000, "training.eval_every": 1000, "training.eval_episodes": 1,
                "training.checkpoint_every": 1000, "training.average_from": 1000, "training.snapshot_every": 500}
-# layer-normed critics (and, since 2026-12-25, not the actor) at 1.5 updates per env step on batches of 64
-HARDCORE_PLUS = {"algorithm.actor_layer_norm": False, "training.total_steps": 1600, "algorithm.learning_starts": 800, "algorithm.batch_size": 64,
+# layer-normed critics at 1.5 updates per env step on batches of 64, without what the preset has had since the
+# fixture (2026-12-25: the actor's layer norm, a fall at -10)
+HARDCORE_PLUS = {"algorithm.actor_layer_norm": False, "env.fall_reward": -1.0, "training.total_steps": 1600,
+                 "algorithm.learning_starts": 800, "algorithm.batch_size": 64,
                  "algorithm.updates_per_step": 1.5, "algorithm.hidden_width": 32, "algorithm.replay_size": 2000,
                  "training.eval_every": 800, "training.eval_episodes": 1, "training.average_from": 800}
 

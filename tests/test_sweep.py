@@ -104,6 +104,24 @@ def test_every_shipped_sweep_and_tune_file_is_valid(path):
     assert loaded.name == path.stem
 
 
+def test_every_committed_sweep_run_is_what_its_sweep_file_trains_with_the_presets_as_they_are():
+    """A preset that changed after a sweep ran is undone in the sweep's [set], so the file still trains (and
+    resumes) its committed runs: `td3walker sweep FILE --out benchmarks/sweep-runs` would refuse them otherwise."""
+    from td3walker import TD3Config
+    from td3walker.sweep_file import load_sweep
+
+    checked = 0
+    for path in sorted((ROOT / "benchmarks" / "sweeps").glob("*.toml")):
+        if "[search]" in path.read_text():
+            continue
+        for run in load_sweep(path).runs():
+            kept = ROOT / "benchmarks" / "sweep-runs" / path.stem / run.name / "config.toml"
+            if kept.exists():
+                assert TD3Config.from_toml(kept) == run.config, f"{path.name}: {run.name}"
+                checked += 1
+    assert checked >= 50
+
+
 def test_the_cli_refuses_a_bad_sweep_file_in_one_line(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text(TINY.replace("seeds = [0, 1]", "seeds = [0, -1]"))

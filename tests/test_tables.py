@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
+import shlex
 import subprocess
 import sys
 import tomllib
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPT = ROOT / "benchmarks" / "tables.py"
@@ -42,6 +45,34 @@ def test_the_results_table_reads_the_cards():
     assert f"| {facts['score']} |" in card and facts["preset"] == "lunar" and facts["steps"] == 300_000
     assert facts["failures"].endswith("crashes")
     assert f"| {facts['score']} | {facts['failures']} |" in tables.results_table()
+
+
+# each shipped policy whose card gives one command, and the committed run it came from
+CARD_RUNS = {"bipedalwalkerhardcore-v3": "hardcore-branches/hardcore-plus-actorln-seed2",
+             "lunarlandercontinuous-v3": "lunar-300k-alone/lunar-seed4"}
+
+
+@pytest.mark.parametrize("card, run", CARD_RUNS.items())
+def test_a_cards_command_trains_what_its_policy_trained_with_the_presets_as_they_are(card, run):
+    """A preset that changes after its policy shipped leaves the card's command with the --set that undoes it."""
+    from td3walker import TD3Config
+    from td3walker.cli import build_parser, train_config
+
+    command = load_tables().card_facts(card)["one command"]
+    assert command and command.startswith("td3walker train ")
+    config = train_config(build_parser().parse_args(shlex.split(command)[1:]))
+    assert config == TD3Config.from_toml(ROOT / "benchmarks" / "sweep-runs" / run / "config.toml")
+
+
+def test_the_hardcore_fall10_runs_are_the_hardcore_preset_as_it_ships():
+    """Since its fall went to -10, `td3walker train --preset hardcore-plus --seed S` trains each of them again."""
+    from td3walker import TD3Config
+
+    runs = sorted((ROOT / "benchmarks" / "sweep-runs" / "hardcore-fall10").glob("hardcore-plus-fall10-seed*"))
+    assert len(runs) >= 2
+    for run in runs:
+        seed = int(run.name.removeprefix("hardcore-plus-fall10-seed"))
+        assert TD3Config.from_toml(run / "config.toml") == TD3Config.preset("hardcore-plus").override("training.seed", seed)
 
 
 def test_the_walker_fast_seeds_trained_alone_are_their_sweep_runs_again_up_to_the_first_300():
